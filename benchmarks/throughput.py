@@ -1,0 +1,109 @@
+"""Control steps per second of RunEnv: MJX batched over num_envs, and C MuJoCo on one thread.
+
+    python benchmarks/throughput.py                      # CPU-sized sweep
+    python benchmarks/throughput.py --num-envs 1 1024 16384 65536 --levers 16384
+
+Every control step is 10 ms of simulated time (``n_substeps`` physics steps), with random
+excitations drawn every step, the observation and the reward included. Prints a markdown
+table; ``--json`` also writes the rows.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import platform
+import time
+
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+
+import l2r_jax
+from l2r_jax import model as mdl
+
+
+def mjx_rate(env: l2r_jax.RunEnv, num_envs: int, steps: int, repeats: int = 3):
+    """(control steps/s, compile s) of a jitted scan of ``steps`` batched env steps."""
+    @jax.jit
+    def rollout(state, key):
+        def body(s, k):
+            a = jax.random.uniform(k, (num_envs, env.action_size))
+            s = jax.vmap(env.step)(s, a)
+            return s, s.done
+        return jax.lax.scan(body, state, jax.random.split(key, steps))
+
+    state = jax.jit(jax.vmap(env.reset))(jax.random.split(jax.random.PRNGKey(0), num_envs))
+    t = time.perf_counter()
+    state, done = jax.block_until_ready(rollout(state, jax.random.PRNGKey(1)))
+    compile_s = time.perf_counter() - t
+    best = np.inf
+    for r in range(repeats):
+        t = time.perf_counter()
+        state, done = jax.block_until_ready(rollout(state, jax.random.PRNGKey(2 + r)))
+        best = min(best, time.perf_counter() - t)
+    nonfinite = float(jnp.mean(state.info["nonfinite_sim"]))
+    return num_envs * steps / best, compile_s, nonfinite
+
+
+def c_mujoco_rate(seconds: float = 3.0):
+    """Single-thread C MuJoCo control steps/s of the same MJCF, ligaments in numpy."""
+    m = mdl.build(0)
+    lay = mdl.layout(m)
+    d = mujoco.MjData(m)
+    n_sub = round(0.01 / m.opt.timestep)
+    rng = np.random.default_rng(0)
+    steps, t0 = 0, time.perf_counter()
+    mujoco.mj_resetDataKeyframe(m, d, 0)
+    while time.perf_counter() - t0 < seconds:
+        mdl.control_step(m, d, lay, rng.uniform(0, 1, m.nu), n_sub)
+        steps += 1
+        if d.qpos[lay.qpos[2]] < 0.65:
+            mujoco.mj_resetDataKeyframe(m, d, 0)
+    return steps / (time.perf_counter() - t0)
+
+
+def main():
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--num-envs", type=int, nargs="+", default=[1, 16, 128, 1024])
+    p.add_argument("--steps", type=int, default=100, help="control steps per timed call")
+    p.add_argument("--levers", type=int, default=0,
+                   help="num_envs at which to also time solver iterations and obstacles (0: skip)")
+    p.add_argument("--json", help="write the rows here")
+    args = p.parse_args()
+    device = jax.devices()[0]
+    name = getattr(device, "device_kind", str(device))
+    print(f"device: {name} ({jax.default_backend()}), jax {jax.__version__}, "
+          f"mujoco {mujoco.__version__}, {platform.processor() or platform.machine()}", flush=True)
+    rows = []
+
+    def record(label, cfg, n):
+        env = l2r_jax.RunEnv(**cfg)
+        rate, compile_s, nonfinite = mjx_rate(env, n, args.steps)
+        row = {"config": label, "num_envs": n, "control_steps_per_s": rate,
+               "physics_steps_per_s": rate * env.n_substeps, "compile_s": compile_s,
+               "nonfinite_fraction": nonfinite}
+        rows.append(row)
+        print(f"| {label} | {n} | {rate:,.0f} | {rate * env.n_substeps:,.0f} | {compile_s:.0f} | {nonfinite:.3f} |",
+              flush=True)
+
+    print("\n| config | num_envs | control steps/s | physics steps/s | compile (s) | non-finite |")
+    print("|---|---|---|---|---|---|", flush=True)
+    for n in args.num_envs:
+        record("difficulty 0 (default)", {}, n)
+    if args.levers:
+        n = args.levers
+        record("difficulty 0, 1 solver + 1 line-search iteration", dict(solver_iterations=1, ls_iterations=1), n)
+        record("difficulty 0, 8 solver iterations", dict(solver_iterations=8), n)
+        record("difficulty 2, 10 obstacles", dict(difficulty=2, max_obstacles=10), n)
+    rate = c_mujoco_rate()
+    rows.append({"config": "C MuJoCo, 1 thread", "num_envs": 1, "control_steps_per_s": rate})
+    print(f"\nC MuJoCo, one thread, same MJCF: {rate:,.0f} control steps/s", flush=True)
+    if args.json:
+        with open(args.json, "w") as f:
+            json.dump({"device": name, "rows": rows}, f, indent=2)
+
+
+if __name__ == "__main__":
+    main()

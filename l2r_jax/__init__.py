@@ -1,0 +1,19 @@
+"""l2r_jax: the NIPS 2017 Learning-to-Run environment on MuJoCo MJX.
+
+``RunEnv`` and friends are imported on first use, so that tools such as
+``python -m l2r_jax.convert`` do not import JAX and MJX.
+"""
+
+_EXPORTS = {
+    "RunEnv": "l2r_jax.env", "EnvConfig": "l2r_jax.env", "Course": "l2r_jax.env",
+    "observation": "l2r_jax.env", "obstacles_2017": "l2r_jax.obstacles",
+}
+__all__ = list(_EXPORTS)
+
+
+def __getattr__(name):
+    if name in _EXPORTS:
+        import importlib
+
+        return getattr(importlib.import_module(_EXPORTS[name]), name)
+    raise AttributeError(f"module 'l2r_jax' has no attribute {name!r}")

@@ -1,0 +1,559 @@
+"""Convert the OpenSim ``gait9dof18musc.osim`` into the MJCF that l2r_jax simulates.
+
+    python -m l2r_jax.convert gait9dof18musc.osim -o models/gait9dof18musc.xml
+
+The MJCF keeps OpenSim's frame (y up, x forward, z right; gravity along -y) so that
+coordinates, positions and the 41-value observation read the same in both simulators.
+
+Skeleton
+    Bodies, masses, centres of mass and principal inertias are copied. The planar pelvis is
+    slide x, slide y, hinge z (qpos order tx, ty, tilt). Hips and ankles are hinges about z,
+    with their ranges recorded but not enforced (OpenSim does not clamp them; the ligaments
+    resist). The locked lumbar joint becomes a fixed rotation of the torso; welds become
+    fixed bodies. The knee's custom joint (tibia translating along splines of the knee angle)
+    becomes slide x, slide y, hinge z, with each slide coupled to the knee angle by a
+    quartic ``equality joint`` fitted to OpenSim's spline; only 9 degrees of freedom are
+    independent. The equalities use MuJoCo's hardest impedance (solimp 0.9999): with the
+    default (0.9-0.95) the quadriceps pull the tibia 4 cm off the spline, with 0.9999 under 1 mm.
+
+Muscles (rigid-tendon Thelen 2003 mapped onto MuJoCo's muscle model)
+    Each muscle is a MuJoCo muscle actuator (``dyn/gain/bias = muscle``) on a spatial tendon
+    through sites at the path points, in the challenge's action order. With a rigid tendon,
+    musculotendon length L, tendon slack length l_s, optimal fiber length l_o and pennation
+    a_o at l_o (constant fiber height h = l_o sin a_o):
+
+        fiber length      l_f = sqrt(h^2 + (L - l_s)^2),   normalized l~ = l_f / l_o
+        tendon force      F   = F_max (a FL(l~) FV(v~) + FP(l~)) cos a
+
+    MuJoCo's normalized length is affine in L. We take its slope at the optimum,
+    L0 = l_o / cos a_o, so that MuJoCo's length 1 is L_opt = l_s + l_o cos a_o:
+
+        l_mj = 1 + (L - L_opt) / L0,    force = F_max cos a_o,    vmax = v_max (l_o/s) = 15
+
+    ``range`` = (0.5, 1.6) and ``lengthrange`` = L_opt + (range - 1) L0 encode this affine map
+    (MuJoCo uses them for nothing else). ``lmin``, ``lmax`` and ``fpmax``
+    are least-squares fits of MuJoCo's active and passive curves to Thelen's
+    (exp(-(l~-1)^2/KshapeActive) and (exp(KshapePassive (l~-1)/FmaxMuscleStrain)-1)/(exp(KshapePassive)-1)),
+    pennation included, over normalized lengths 0.5-1.6. ``fvmax`` = Flen (1.4);
+    ``timeconst`` = (activation, deactivation) time constants: MuJoCo's muscle activation
+    law, tau_act (0.5 + 1.5 a) and tau_deact / (0.5 + 1.5 a), is Thelen's. The control range
+    is [0.01, 1]: OpenSim's minimum activation 0.01 acts as a floor on the excitation.
+
+    Conditional path points (active only inside a coordinate range) and moving path points
+    (the quadriceps insertion moves along splines of the knee angle) cannot be expressed by
+    MuJoCo sites. For each muscle the converter tries every keep/drop choice of conditional
+    points, replaces each moving point by a fixed point fitted by least squares to the
+    original moment arms and lengths, and keeps the choice with the smallest moment-arm
+    error. The errors are measured on the generated MJCF in MuJoCo and reported.
+
+Ligaments
+    The six CoordinateLimitForces are stored as ``custom/numeric`` entries
+    ``ligament:<coordinate>`` = (K, q_low, q_up, damping, transition) in SI units
+    (N m/rad, rad, N m s/rad, rad); ``l2r_jax.model.ligament_torques`` evaluates the exact law
+    and the environment applies it as a generalized force every physics step.
+
+Contact
+    The four foot spheres (r = 0.05 m) touch the ground plane through explicit contact pairs
+    (no broad phase) with friction 0.8. OpenSim's Hunt-Crossley force, F = (4/3) E_eff sqrt(R)
+    d^1.5 with E_eff = E / 2^1.5, has no MuJoCo equivalent; the pair stiffness (direct
+    ``solref``) is tuned by bisection so that the total vertical force at the default pose
+    and zero velocity equals the Hunt-Crossley force at the same penetrations.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import itertools
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+from l2r_jax import osim
+from l2r_jax.names import FOOT_SPHERES, MUSCLE_NAMES
+
+NORMALIZED_RANGE = (0.5, 1.6)  # MuJoCo muscle ``range``; with ``lengthrange`` it fixes the affine map
+
+
+@dataclasses.dataclass(frozen=True)
+class ConvertConfig:
+    timestep: float = 0.00125  # s, physics step: 8 per control step (stability: README)
+    iterations: int = 8  # constraint solver iterations (8 converge; 4 do not, and MJX then drifts from C)
+    ls_iterations: int = 8  # line-search iterations
+    mu: float = 0.8  # foot-ground friction (static = dynamic in the file)
+    contact_dampratio: float = 1.0  # foot-ground damping ratio of the MuJoCo soft contact
+    grid_points: int = 15  # per joint, for path fitting and error measurement
+
+
+def _deg(x):
+    return np.deg2rad(x)
+
+
+def fit_polynomial(spline: osim.SimmSpline, lo: float, hi: float, degree: int = 4):
+    """Least-squares polynomial (coefficients, lowest power first) of a spline on [lo, hi]."""
+    q = np.linspace(lo, hi, 400)
+    coef = np.polynomial.polynomial.polyfit(q, spline(q), degree)
+    err = np.abs(np.polynomial.polynomial.polyval(q, coef) - spline(q)).max()
+    return coef, err
+
+
+def joint_ranges(model: osim.OsimModel) -> dict[str, tuple[float, float]]:
+    """Physiological range (rad) of each ligament-guarded coordinate: the ligaments' limits."""
+    return {lig.coordinate: (_deg(lig.lower_limit), _deg(lig.upper_limit)) for lig in model.ligaments}
+
+
+def crossed_coordinates(model: osim.OsimModel, muscle: osim.Muscle) -> list[str]:
+    """Ligament-guarded coordinates whose value changes the muscle's path length."""
+    ranges = joint_ranges(model)
+    out = []
+    for name, (lo, hi) in ranges.items():
+        lengths = [osim.path_length(model, muscle, {name: np.array(v)}) for v in np.linspace(lo, hi, 5)]
+        if np.ptp(lengths) > 1e-9:
+            out.append(name)
+    return out
+
+
+def pose_grid(model: osim.OsimModel, coords: list[str], n: int) -> dict[str, np.ndarray]:
+    """Regular grid over the joint ranges, 1e-4 rad inside their ends: a range end can coincide
+    with a conditional point's switch, where a finite-difference moment arm is meaningless."""
+    ranges = joint_ranges(model)
+    axes = np.meshgrid(*(np.linspace(lo + 1e-4, hi - 1e-4, n) for lo, hi in (ranges[c] for c in coords)),
+                       indexing="ij")
+    return {c: a.ravel() for c, a in zip(coords, axes)}
+
+
+def moment_arms(model, muscle, q, coords, h=1e-6):
+    """-dL/dq (m) for each coordinate, shape (len(coords), n_poses)."""
+    out = []
+    for c in coords:
+        up, down = dict(q), dict(q)
+        up[c], down[c] = q[c] + h, q[c] - h
+        out.append(-(osim.path_length(model, muscle, up) - osim.path_length(model, muscle, down)) / (2 * h))
+    return np.stack(out)
+
+
+def fit_path(model: osim.OsimModel, muscle: osim.Muscle, n: int):
+    """Fixed-point path that best reproduces the muscle's moment arms; see the module doc."""
+    from scipy.optimize import least_squares
+
+    coords = crossed_coordinates(model, muscle)
+    q = pose_grid(model, coords, n)
+    length_ref = osim.path_length(model, muscle, q)
+    arm_ref = moment_arms(model, muscle, q, coords)
+    peak = np.abs(arm_ref).max(axis=1, keepdims=True)
+    conditional = [i for i, p in enumerate(muscle.path) if p.condition is not None]
+    best = None
+    for keep in itertools.product((True, False), repeat=len(conditional)):
+        dropped = {i for i, k in zip(conditional, keep) if not k}
+        points = [dataclasses.replace(p, condition=None) for i, p in enumerate(muscle.path) if i not in dropped]
+        moving = [i for i, p in enumerate(points) if p.moving is not None]
+
+        def candidate(x, points=points, moving=moving):
+            pts = list(points)
+            for j, i in enumerate(moving):
+                loc = np.array([x[2 * j], x[2 * j + 1], pts[i].location[2]])
+                pts[i] = dataclasses.replace(pts[i], moving=None, location=loc)
+            return dataclasses.replace(muscle, path=tuple(pts))
+
+        x = np.concatenate([points[i].location[:2] for i in moving]) if moving else np.zeros(0)
+        if moving:
+            def residual(x):
+                c = candidate(x)
+                arm_err = (moment_arms(model, c, q, coords) - arm_ref) / peak
+                len_err = (osim.path_length(model, c, q) - length_ref) / 0.05  # 5 cm ~ one peak error
+                return np.concatenate([arm_err.ravel(), len_err])
+            x = least_squares(residual, x).x
+        fitted = candidate(x)
+        arm_rms = np.sqrt(((moment_arms(model, fitted, q, coords) - arm_ref) ** 2).mean(axis=1)) / peak[:, 0]
+        score = float(arm_rms.sum())
+        if best is None or score < best[0]:
+            best = (score, fitted, keep)
+    return best[1], {"kept_conditional": [muscle.path[i].name for i, k in zip(conditional, best[2]) if k],
+                     "dropped_conditional": [muscle.path[i].name for i, k in zip(conditional, best[2]) if not k],
+                     "moving_replaced": [p.name for p in muscle.path if p.moving is not None]}
+
+
+def thelen_curves(muscle: osim.Muscle, length):
+    """Thelen tendon force per F0 = F_max cos a_o at full activation and at rest, rigid tendon."""
+    lo, ls, a0 = muscle.optimal_fiber_length, muscle.tendon_slack_length, muscle.pennation_angle
+    h = lo * np.sin(a0)
+    along = np.maximum(length - ls, 1e-9)
+    fiber = np.sqrt(h ** 2 + along ** 2) / lo
+    cos_a = along / (fiber * lo)
+    active = np.exp(-((fiber - 1) ** 2) / muscle.kshape_active)
+    kpe, e0 = muscle.kshape_passive, muscle.fmax_muscle_strain
+    passive = np.where(fiber > 1, (np.exp(kpe * (fiber - 1) / e0) - 1) / (np.exp(kpe) - 1), 0.0)
+    return active * cos_a / np.cos(a0), passive * cos_a / np.cos(a0)
+
+
+def affine_map(muscle: osim.Muscle):
+    """(L_opt, L0): MuJoCo's normalized length is 1 + (L - L_opt) / L0."""
+    lo, a0 = muscle.optimal_fiber_length, muscle.pennation_angle
+    return muscle.tendon_slack_length + lo * np.cos(a0), lo / np.cos(a0)
+
+
+def fit_force_curves(muscle: osim.Muscle):
+    """lmin, lmax, fpmax of MuJoCo's curves fitted to Thelen's (module doc), and the fit's RMS."""
+    import mujoco
+    from scipy.optimize import least_squares
+
+    l_opt, l0 = affine_map(muscle)
+    norm = np.linspace(0.5, 1.6, 45)
+    active_ref, passive_ref = thelen_curves(muscle, l_opt + (norm - 1) * l0)
+    lr = np.array([l_opt - 0.25 * l0, l_opt + 0.05 * l0])  # any pair on the map: range (0.75, 1.05)
+
+    def curves(x):
+        lmin, lmax, fpmax = x
+        prm = np.array([0.75, 1.05, 1.0, 1.0, lmin, lmax, 1.0, fpmax, 1.4])
+        length = l_opt + (norm - 1) * l0
+        act = np.array([-mujoco.mju_muscleGain(L, 0.0, lr, 0.0, prm) for L in length])
+        pas = np.array([-mujoco.mju_muscleBias(L, lr, 0.0, prm) for L in length])
+        return act, pas
+
+    def residual(x):
+        act, pas = curves(x)
+        return np.concatenate([act - active_ref, pas - passive_ref])
+
+    fit = least_squares(residual, [0.2, 1.9, 1.0], bounds=([0.0, 1.2, 0.01], [0.95, 3.0, 10.0]))
+    act, pas = curves(fit.x)
+    return fit.x, {"active_rms": float(np.sqrt(np.mean((act - active_ref) ** 2))),
+                   "passive_rms": float(np.sqrt(np.mean((pas - passive_ref) ** 2)))}
+
+
+def mujoco_path_lengths(m, coords: dict[str, np.ndarray]) -> np.ndarray:
+    """Tendon lengths (n_poses, ntendon) of a compiled MJCF at coordinate values (rad).
+
+    Coordinates left out stay at the keyframe; each knee slide follows its joint equality.
+    """
+    import mujoco
+
+    d = mujoco.MjData(m)
+    n = len(next(iter(coords.values())))
+    out = np.zeros((n, m.ntendon))
+    slides = [(m.jnt_qposadr[m.eq_obj1id[e]], m.jnt_qposadr[m.eq_obj2id[e]], m.eq_data[e, :5])
+              for e in range(m.neq) if m.eq_type[e] == mujoco.mjtEq.mjEQ_JOINT]
+    for i in range(n):
+        mujoco.mj_resetDataKeyframe(m, d, 0)
+        for name, values in coords.items():
+            d.joint(name).qpos[0] = values[i]
+        for slide, knee, poly in slides:
+            d.qpos[slide] = m.qpos0[slide] + np.polynomial.polynomial.polyval(d.qpos[knee] - m.qpos0[knee], poly)
+        mujoco.mj_fwdPosition(m, d)
+        out[i] = d.ten_length
+    return out
+
+
+def measure_paths(model: osim.OsimModel, m, n: int = 15, h: float = 1e-5):
+    """Per muscle, the MJCF's tendon length and moment-arm errors against the original paths
+    over the ligaments' joint ranges: max length error (m) and, per crossed coordinate, the RMS
+    and max moment-arm error relative to the original's peak moment arm."""
+    import mujoco
+
+    out = {}
+    for mus in model.muscles:
+        tendon = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_TENDON, mus.name)
+        if tendon < 0:
+            continue
+        coords = crossed_coordinates(model, mus)
+        q = pose_grid(model, coords, n)
+        length_err = mujoco_path_lengths(m, q)[:, tendon] - osim.path_length(model, mus, q)
+        arms_ref = moment_arms(model, mus, q, coords)
+        arms = {}
+        for i, c in enumerate(coords):
+            up, down = dict(q), dict(q)
+            up[c], down[c] = q[c] + h, q[c] - h
+            arm = -(mujoco_path_lengths(m, up)[:, tendon] - mujoco_path_lengths(m, down)[:, tendon]) / (2 * h)
+            peak = np.abs(arms_ref[i]).max()
+            err = arm - arms_ref[i]
+            arms[c] = {"rms_rel": float(np.sqrt(np.mean(err ** 2)) / peak),
+                       "max_rel": float(np.abs(err).max() / peak), "peak_m": float(peak)}
+        out[mus.name] = {"length_max_error_m": float(np.abs(length_err).max()), "moment_arm": arms}
+    return out
+
+
+def _f(values) -> str:
+    return " ".join(f"{v:.9g}" for v in np.atleast_1d(values))
+
+
+def _inertial(b: osim.Body) -> str:
+    return f'<inertial pos="{_f(b.com)}" mass="{b.mass:.9g}" diaginertia="{_f(b.inertia)}"/>'
+
+
+def _body_xml(model, body, children, knee_fits, sites, defaults, indent):
+    """MJCF lines of a body subtree; appends each joint's default value to ``defaults``."""
+    pad = " " * indent
+    lines = []
+    pos = body.location_in_parent.copy()
+    attrs = ""
+    joints = []
+    if body.joint_type == "PlanarJoint":
+        tilt, tx, ty = body.coordinates
+        pos[1] += ty.default
+        joints = [f'<joint name="{tx.name}" type="slide" axis="1 0 0"/>',
+                  f'<joint name="{ty.name}" type="slide" axis="0 1 0" ref="{ty.default:.9g}"/>',
+                  f'<joint name="{tilt.name}" type="hinge" axis="0 0 1"/>']
+        defaults += [tx.default, ty.default, tilt.default]
+    elif body.joint_type in ("PinJoint", "CustomJoint"):
+        (c,) = body.coordinates
+        if c.locked:
+            attrs = f' euler="0 0 {c.default:.9g}"'
+        else:
+            if body.joint_type == "CustomJoint":
+                (cx, _), (cy, _) = knee_fits[c.name]
+                pos[:2] += [cx[0], cy[0]]
+                defaults += [np.polynomial.polynomial.polyval(c.default, cx),
+                             np.polynomial.polynomial.polyval(c.default, cy)]
+                joints += [
+                    f'<joint name="{c.name}_tx" type="slide" axis="1 0 0" ref="{cx[0]:.9g}"/>',
+                    f'<joint name="{c.name}_ty" type="slide" axis="0 1 0" ref="{cy[0]:.9g}"/>']
+            joints.append(f'<joint name="{c.name}" type="hinge" axis="0 0 1" range="{_f(c.range)}" limited="false"/>')
+            defaults.append(c.default)
+    lines.append(f'{pad}<body name="{body.name}" pos="{_f(pos)}"{attrs}>')
+    for j in joints:
+        lines.append(f"{pad}  {j}")
+    lines.append(f"{pad}  {_inertial(body)}")
+    for child in children.get(body.name, []):  # bone drawn from this origin to each child's
+        end = child.location_in_parent
+        if np.linalg.norm(end) > 0.05:
+            lines.append(f'{pad}  <geom class="bone" type="capsule" fromto="0 0 0 {_f(end)}"/>')
+    if body.name == "head":
+        lines.append(f'{pad}  <geom class="bone" type="sphere" size="0.1" pos="0 0.05 0"/>')
+    for s in model.contact_spheres:
+        if s.body == body.name:
+            lines.append(f'{pad}  <geom name="{s.name}" class="foot" pos="{_f(s.location)}" size="{s.radius:.9g}"/>')
+    for name, loc in sites.get(body.name, []):
+        lines.append(f'{pad}  <site name="{name}" pos="{_f(loc)}"/>')
+    for child in children.get(body.name, []):
+        lines += _body_xml(model, child, children, knee_fits, sites, defaults, indent + 2)
+    lines.append(f"{pad}</body>")
+    return lines
+
+
+def build_mjcf(model: osim.OsimModel, cfg: ConvertConfig, contact_stiffness: float):
+    """Return (MJCF text, conversion report)."""
+    muscles = {m.name: m for m in model.muscles}
+    missing = [n for n in MUSCLE_NAMES if n not in muscles]
+    if missing:
+        raise ValueError(f"the model lacks muscles {missing}; expected {MUSCLE_NAMES}")
+    report = {"knee": {}, "muscles": {}}
+    ranges = joint_ranges(model)
+    knee_fits = {}
+    for b in model.bodies:
+        if b.joint_type == "CustomJoint":
+            (c,) = b.coordinates
+            lo, hi = ranges.get(c.name, c.range)
+            fx, fy = (fit_polynomial(s, lo, hi) for s in b.translation_splines)
+            knee_fits[c.name] = (fx, fy)
+            q = np.linspace(lo, hi, 400)
+            err = np.hypot(np.polynomial.polynomial.polyval(q, fx[0]) - b.translation_splines[0](q),
+                           np.polynomial.polynomial.polyval(q, fy[0]) - b.translation_splines[1](q))
+            report["knee"][c.name] = {"max_centre_error_m": float(err.max()), "range_rad": [lo, hi]}
+
+    sites, tendons, actuators = {}, [], []
+    for name in MUSCLE_NAMES:
+        mus = muscles[name]
+        fitted, info = fit_path(model, mus, cfg.grid_points)
+        names = []
+        for p in fitted.path:
+            site = f"{name}-{p.name.split('-')[-1]}"
+            sites.setdefault(p.body, []).append((site, p.location))
+            names.append(site)
+        tendons.append((name, names))
+        (lmin, lmax, fpmax), curve_fit = fit_force_curves(mus)
+        l_opt, l0 = affine_map(mus)
+        coords = crossed_coordinates(model, fitted)
+        lengths = osim.path_length(model, fitted, pose_grid(model, coords, cfg.grid_points))
+        reached = 1 + (np.array([lengths.min(), lengths.max()]) - l_opt) / l0
+        norm = np.array(NORMALIZED_RANGE)
+        lr = l_opt + (norm - 1) * l0
+        actuators.append(
+            f'<muscle name="{name}" tendon="{name}" ctrlrange="0.01 1" '
+            f'force="{mus.max_isometric_force * np.cos(mus.pennation_angle):.9g}" '
+            f'lengthrange="{_f(lr)}" range="{_f(norm)}" lmin="{lmin:.6g}" lmax="{lmax:.6g}" '
+            f'vmax="{mus.max_contraction_velocity:.9g}" fpmax="{fpmax:.6g}" fvmax="{mus.flen:.9g}" '
+            f'timeconst="{mus.activation_time_constant:.9g} {mus.deactivation_time_constant:.9g}"/>')
+        report["muscles"][name] = {**info, **curve_fit, "lmin": lmin, "lmax": lmax, "fpmax": fpmax,
+                                   "normalized_length_reached": reached.tolist()}
+
+    children = {}
+    for b in model.bodies:
+        if b.parent is not None:
+            children.setdefault(b.parent, []).append(b)
+    root = children["ground"][0]
+    key_qpos = []
+    body_lines = _body_xml(model, root, children, knee_fits, sites, key_qpos, 4)
+    key_act = np.full(len(MUSCLE_NAMES), 0.05)  # OpenSim's default activation
+
+    equalities = []
+    for cname, ((cx, _), (cy, _)) in knee_fits.items():
+        for axis, coef in (("tx", cx), ("ty", cy)):
+            poly = np.concatenate([[0.0], coef[1:]])  # relative to qpos0 = (ref, 0)
+            equalities.append(
+                f'<joint name="{cname}_{axis}" joint1="{cname}_{axis}" joint2="{cname}" '
+                f'polycoef="{_f(poly)}" solref="{2 * cfg.timestep:.9g} 1" solimp="0.9999 0.9999 0.001"/>')
+    pairs = [f'<pair name="ground-{s}" geom1="ground" geom2="{s}" condim="3" '
+             f'friction="{cfg.mu:.9g} {cfg.mu:.9g} 0.005 0.0001 0.0001" '
+             f'solref="{-contact_stiffness:.9g} {-2 * cfg.contact_dampratio * np.sqrt(contact_stiffness):.9g}"/>'
+             for s in FOOT_SPHERES]
+    ligaments = []
+    for lig in model.ligaments:
+        if lig.upper_stiffness != lig.lower_stiffness:
+            raise ValueError(f"{lig.name}: unequal upper/lower stiffness is not supported")
+        k = lig.upper_stiffness * 180 / np.pi
+        values = [k, _deg(lig.lower_limit), _deg(lig.upper_limit), lig.damping * 180 / np.pi,
+                  _deg(lig.transition)]
+        ligaments.append(f'<numeric name="ligament:{lig.coordinate}" data="{_f(values)}"/>')
+
+    xml = [
+        '<mujoco model="gait9dof18musc">',
+        '  <compiler angle="radian" autolimits="true">',
+        '    <lengthrange mode="none"/>',
+        '  </compiler>',
+        f'  <option timestep="{cfg.timestep:.9g}" gravity="{_f(model.gravity)}" integrator="Euler" '
+        f'solver="Newton" iterations="{cfg.iterations}" ls_iterations="{cfg.ls_iterations}" cone="pyramidal"/>',
+        '  <custom>',
+        *[f"    {line}" for line in ligaments],
+        '  </custom>',
+        '  <default>',
+        '    <geom contype="0" conaffinity="0"/>',
+        '    <site size="0.006" rgba="0.8 0.2 0.2 1" group="3"/>',
+        '    <tendon width="0.006" rgba="0.8 0.2 0.2 1"/>',
+        '    <default class="bone"><geom size="0.035" rgba="0.9 0.85 0.75 1" group="1"/></default>',
+        '    <default class="foot"><geom type="sphere" rgba="0.3 0.3 0.8 1" group="2"/></default>',
+        '  </default>',
+        '  <visual><global offwidth="1280" offheight="720"/></visual>',
+        '  <asset>',
+        '    <texture name="grid" type="2d" builtin="checker" rgb1="0.2 0.3 0.4" rgb2="0.1 0.2 0.3" width="512" height="512"/>',
+        '    <material name="grid" texture="grid" texrepeat="10 10" reflectance="0.1"/>',
+        '  </asset>',
+        '  <worldbody>',
+        '    <light pos="0 5 4" dir="0 -1 -0.6" directional="true"/>',
+        '    <geom name="ground" type="plane" zaxis="0 1 0" size="100 2 0.1" material="grid"/>',
+        '    <camera name="track" mode="trackcom" pos="0 0.3 3.5" xyaxes="1 0 0 0 1 0"/>',
+        *body_lines,
+        '  </worldbody>',
+        '  <contact>',
+        *[f"    {p}" for p in pairs],
+        '  </contact>',
+        '  <equality>',
+        *[f"    {e}" for e in equalities],
+        '  </equality>',
+        '  <tendon>',
+        *[f'    <spatial name="{n}">' + "".join(f'<site site="{s}"/>' for s in ss) + "</spatial>"
+          for n, ss in tendons],
+        '  </tendon>',
+        '  <actuator>',
+        *[f"    {a}" for a in actuators],
+        '  </actuator>',
+        '  <keyframe>',
+        f'    <key name="default" qpos="{_f(key_qpos)}" act="{_f(key_act)}"/>',
+        '  </keyframe>',
+        '</mujoco>',
+    ]
+    return "\n".join(xml) + "\n", report
+
+
+def hunt_crossley_default_force(model: osim.OsimModel) -> float:
+    """Total vertical Hunt-Crossley force (N) of the foot spheres at the default pose, at rest."""
+    frames = osim.body_frames(model, {})
+    hc = {g: f for f in model.contact_forces for g in f.geometry}
+    total = 0.0
+    for s in model.contact_spheres:
+        r, o = frames[s.body]
+        depth = s.radius - (o + r @ s.location)[1]
+        if depth > 0:
+            e_eff = hc[s.name].stiffness / 2 ** 1.5  # two equal stiffnesses in series
+            total += 4 / 3 * e_eff * np.sqrt(s.radius) * depth ** 1.5
+    return total
+
+
+def mujoco_default_force(xml: str) -> float:
+    """Total normal force (N) of the foot-ground contacts at the keyframe, at rest, in MuJoCo."""
+    import mujoco
+
+    m = mujoco.MjModel.from_xml_string(xml)
+    d = mujoco.MjData(m)
+    mujoco.mj_resetDataKeyframe(m, d, 0)
+    mujoco.mj_forward(m, d)
+    force = np.zeros(6)
+    total = 0.0
+    ground = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, "ground")
+    for i in range(d.ncon):
+        if ground in (d.contact[i].geom1, d.contact[i].geom2):
+            mujoco.mj_contactForce(m, d, i, force)
+            total += force[0]
+    return total
+
+
+def convert(osim_path: str | Path, cfg: ConvertConfig = ConvertConfig()):
+    """Return (MJCF text, report) for an .osim file, contact stiffness tuned (module doc)."""
+    model = osim.load(osim_path)
+    target = hunt_crossley_default_force(model)
+    xml, report = build_mjcf(model, cfg, contact_stiffness=1.0)
+    lo, hi = 1e2, 1e6  # direct solref stiffness (1/s^2), bisected in log space
+    for _ in range(30):
+        k = np.sqrt(lo * hi)
+        xml = _rebuild(xml, k, cfg)
+        if mujoco_default_force(xml) < target:
+            lo = k
+        else:
+            hi = k
+    k = float(np.sqrt(lo * hi))
+    xml = _rebuild(xml, k, cfg)
+    report["contact"] = {
+        "stiffness": k, "hunt_crossley_default_force_N": target,
+        "mujoco_default_force_N": mujoco_default_force(xml),
+    }
+    header = _header(model, cfg, report)
+    return xml.replace('<mujoco model="gait9dof18musc">', header + '<mujoco model="gait9dof18musc">', 1), report
+
+
+def _rebuild(xml: str, k: float, cfg: ConvertConfig) -> str:
+    """Replace the foot-ground solref of an MJCF made by build_mjcf."""
+    import re
+
+    damping = 2 * cfg.contact_dampratio * np.sqrt(k)
+    return re.sub(r'(<pair name="ground-[^"]+"[^>]*solref=")[^"]*"', rf'\g<1>{-k:.9g} {-damping:.9g}"', xml)
+
+
+def _header(model: osim.OsimModel, cfg: ConvertConfig, report) -> str:
+    knee = max(v["max_centre_error_m"] for v in report["knee"].values())
+    return (
+        "<!--\n"
+        "  gait9dof18musc: the NIPS 2017 Learning-to-Run model, converted for MuJoCo / MJX.\n"
+        "  Generated by `python -m l2r_jax.convert gait9dof18musc.osim` (l2r_jax); do not edit by hand.\n"
+        f"  Source: OpenSim model '{model.name}' from the osim-rl 3.0.11 sdist.\n"
+        "  Original model: Delp, Seth, Anderson, Ong and colleagues, Stanford Neuromuscular Biomechanics\n"
+        "  Laboratory (NMBL); licence Creative Commons Attribution 3.0 (CC BY 3.0),\n"
+        "  http://creativecommons.org/licenses/by/3.0/ . This conversion is a derivative work under the\n"
+        "  same licence. Approximations (see l2r_jax/convert.py): rigid tendons; fixed path points in\n"
+        "  place of conditional and moving ones; quartic knee translation (max error "
+        f"{knee * 1000:.3f} mm);\n"
+        f"  foot contact stiffness {report['contact']['stiffness']:.6g} 1/s^2 (direct solref).\n"
+        f"  timestep {cfg.timestep} s, Euler, Newton solver, {cfg.iterations} iterations.\n"
+        "-->\n"
+    )
+
+
+def main(argv=None):
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("osim", help="path to gait9dof18musc.osim")
+    parser.add_argument("-o", "--output", required=True, help="MJCF file to write")
+    parser.add_argument("--report", help="also write the conversion report as JSON here")
+    parser.add_argument("--timestep", type=float, default=ConvertConfig.timestep)
+    args = parser.parse_args(argv)
+    if not Path(args.osim).is_file():
+        parser.error(f"no such file: {args.osim}")
+    xml, report = convert(args.osim, ConvertConfig(timestep=args.timestep))
+    Path(args.output).write_text(xml)
+    if args.report:
+        Path(args.report).write_text(json.dumps(report, indent=2))
+    knee = max(v["max_centre_error_m"] for v in report["knee"].values())
+    print(f"wrote {args.output}: knee centre max error {knee * 1000:.3f} mm, "
+          f"contact force at default pose {report['contact']['mujoco_default_force_N']:.1f} N "
+          f"(Hunt-Crossley {report['contact']['hunt_crossley_default_force_N']:.1f} N)")
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,276 @@
+"""The graded 2017 Learning-to-Run ``RunEnv``, batched in MJX.
+
+``RunEnv`` implements Brax's ``Env``: ``reset(key)`` and ``step(state, action)`` are pure,
+jit- and vmap-able, over an immutable ``brax.envs.base.State``:
+
+- ``obs``: the 41-value observation (see ``observation``), float32;
+- ``reward``: change of pelvis x over the step (m) - 1e-7 sqrt(sum of squared ligament torques);
+- ``done``: pelvis y < 0.65 m, or ``max_episode_steps`` steps, or a non-finite simulation;
+- ``info``: ``course`` (this episode's obstacles and strengths), ``steps`` (in this episode),
+  ``key`` (for the next auto-reset), ``terminal_obs`` (the observation at the end of this step,
+  before any auto-reset), ``truncation`` (1 when the step limit, not a fall, ended it),
+  ``nonfinite_actions`` (how many action entries were NaN/inf and replaced by 0),
+  ``nonfinite_sim`` (1 when the physics went non-finite and the episode was ended);
+- ``metrics``: ``reward/progress`` (m), ``reward/ligaments``, ``pelvis_x`` (m).
+
+With ``auto_reset`` (the default) an env whose episode ended starts a new one inside ``step``:
+the returned ``obs`` and ``pipeline_state`` are the new episode's, ``reward`` and ``done`` the
+finished step's.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+from brax.envs.base import Env, State
+from flax import struct
+from mujoco import mjx
+
+from l2r_jax import model as mdl
+from l2r_jax.obstacles import num_obstacles, sample_course
+
+CONTROL_DT = 0.01  # s, as graded
+FALL_HEIGHT = 0.65  # m, pelvis y below which the episode ends
+LIGAMENT_PENALTY = 1e-7
+NO_OBSTACLE = (100.0, 0.0, 0.0)  # observation when no obstacle is ahead
+OBS_SIZE = 41
+# Muscles scaled by the (left, right) strengths: iliopsoas_r is 3; the 2017 grader scaled
+# muscle 11 (glut_max_l) instead of iliopsoas_l (12).
+RIGHT_PSOAS, LEFT_PSOAS_2017, LEFT_PSOAS = 3, 11, 12
+
+
+@struct.dataclass
+class Course:
+    """One episode's obstacles and strengths."""
+
+    obstacles: jax.Array  # (n, 3) x, y_centre, observed radius (m), sorted by x
+    active: jax.Array  # (n,) bool; inactive slots are parked at (0, -0.1)
+    strength: jax.Array  # (2,) left, right multipliers of max isometric force
+
+
+@dataclasses.dataclass(frozen=True)
+class EnvConfig:
+    """Settings of ``RunEnv``; defaults are the graded environment's round 1."""
+
+    difficulty: int = 0  # 0: flat; 1: 3 obstacles; 2: obstacles and random psoas strength
+    max_obstacles: int = 3  # round 2 of the challenge used 10 (at difficulty 2)
+    quirks_2017: bool = True  # reproduce the graded environment's two quirks (README)
+    max_episode_steps: int = 1000
+    auto_reset: bool = True
+    solver_iterations: int | None = None  # override the MJCF's constraint solver iterations
+    ls_iterations: int | None = None  # override the MJCF's line-search iterations
+    model_path: str | None = None  # MJCF; default: models/gait9dof18musc.xml
+
+    def __post_init__(self):
+        if self.difficulty not in (0, 1, 2):
+            raise ValueError(f"difficulty must be 0, 1 or 2, got {self.difficulty!r}")
+        if not isinstance(self.max_obstacles, int) or not 0 <= self.max_obstacles <= 20:
+            raise ValueError(f"max_obstacles must be an int in [0, 20], got {self.max_obstacles!r}")
+        if not isinstance(self.max_episode_steps, int) or self.max_episode_steps < 1:
+            raise ValueError(f"max_episode_steps must be a positive int, got {self.max_episode_steps!r}")
+        for name in ("solver_iterations", "ls_iterations"):
+            v = getattr(self, name)
+            if v is not None and (not isinstance(v, int) or v < 1):
+                raise ValueError(f"{name} must be a positive int or None, got {v!r}")
+        if self.model_path is not None and not Path(self.model_path).is_file():
+            raise ValueError(f"model_path {self.model_path!r} is not a file")
+
+
+def observation(xp, qpos, qvel, xpos, com, com_vel, course_obstacles, course_active, strength, layout):
+    """The 41-value observation (spec table), from MuJoCo arrays of one env.
+
+    qpos, qvel: generalized coordinates; xpos: (nbody, 3) body origins (m); com, com_vel:
+    (3,) centre of mass (m) and its velocity (m/s); course_*: the episode's obstacles;
+    strength: (2,) left, right. ``xp`` is numpy or jax.numpy.
+    """
+    q = qpos[layout.qpos]  # pelvis tilt (rad), x, y (m), six joint angles (rad)
+    qd = qvel[layout.qvel]
+    bodies = xpos[layout.observed_bodies, :2].reshape(-1)  # (14,) head .. talus_r (x, y)
+    pelvis_x = q[1]
+    x, y, r = course_obstacles[:, 0], course_obstacles[:, 1], course_obstacles[:, 2]
+    ahead = course_active & (x + r >= pelvis_x)
+    if course_obstacles.shape[0]:
+        first = xp.argmax(ahead)  # obstacles are x-sorted: the first one ahead
+        nxt = xp.where(xp.any(ahead), xp.stack([x[first] - pelvis_x, y[first], r[first]]),
+                       xp.asarray(NO_OBSTACLE, dtype=qpos.dtype))
+    else:
+        nxt = xp.asarray(NO_OBSTACLE, dtype=qpos.dtype)
+    return xp.concatenate([
+        q[:3], qd[:3], q[3:], qd[3:], com[:2], com_vel[:2], bodies,
+        xp.asarray(strength, dtype=qpos.dtype), nxt,
+    ]).astype(qpos.dtype)
+
+
+class RunEnv(Env):
+    """``RunEnv(difficulty=0, max_obstacles=3, quirks_2017=True, ...)``; see ``EnvConfig``."""
+
+    def __init__(self, config: EnvConfig | None = None, **overrides):
+        config = dataclasses.replace(config or EnvConfig(), **overrides)
+        self.config = config
+        self.n_slots = num_obstacles(config.difficulty, config.max_obstacles)
+        m = mdl.build(self.n_slots, config.model_path or mdl.MODEL_PATH)
+        if config.solver_iterations is not None:
+            m.opt.iterations = config.solver_iterations
+        if config.ls_iterations is not None:
+            m.opt.ls_iterations = config.ls_iterations
+        self.mj_model = m
+        self.layout = mdl.layout(m)
+        self.n_substeps = round(CONTROL_DT / m.opt.timestep)
+        if abs(self.n_substeps * m.opt.timestep - CONTROL_DT) > 1e-9:
+            raise ValueError(f"timestep {m.opt.timestep} s does not divide the control step {CONTROL_DT} s")
+        self.mjx_model = mjx.put_model(m)
+        d = mujoco.MjData(m)
+        mujoco.mj_resetDataKeyframe(m, d, 0)
+        mujoco.mj_forward(m, d)
+        self._data0 = mjx.put_data(m, d)
+        self._lig_params = jnp.asarray(self.layout.ligament_params)
+        self._left_psoas = LEFT_PSOAS_2017 if config.quirks_2017 else LEFT_PSOAS
+
+    @property
+    def observation_size(self) -> int:
+        return OBS_SIZE
+
+    @property
+    def action_size(self) -> int:
+        return self.mj_model.nu
+
+    @property
+    def backend(self) -> str:
+        return "mjx"
+
+    @property
+    def dt(self) -> float:
+        return CONTROL_DT
+
+    # -- episode set-up ------------------------------------------------------------------
+
+    def make_course(self, key: jax.Array | None = None, obstacles=None, strength=None) -> Course:
+        """A course drawn from ``key``, or the given obstacles ((k, 3), k <= slots) and strengths."""
+        n = self.n_slots
+        if obstacles is None:
+            drawn, drawn_strength = sample_course(key, self.config.difficulty, self.config.max_obstacles)
+            active = jnp.ones(n, bool)
+        else:
+            drawn = jnp.asarray(obstacles, dtype=jnp.float32).reshape(-1, 3)
+            k = drawn.shape[0]
+            if k > n:
+                raise ValueError(f"{k} obstacles given but this env has {n} slots "
+                                 f"(difficulty={self.config.difficulty}, max_obstacles={self.config.max_obstacles})")
+            order = jnp.argsort(drawn[:, 0])
+            parked = jnp.tile(jnp.asarray(mdl.PARKED_OBSTACLE, jnp.float32), (n - k, 1))
+            drawn = jnp.concatenate([drawn[order], parked])
+            active = jnp.arange(n) < k
+            drawn_strength = jnp.ones(2)
+        if strength is not None:
+            drawn_strength = jnp.asarray(strength, dtype=jnp.float32).reshape(2)
+        return Course(drawn.astype(jnp.float32), active, drawn_strength.astype(jnp.float32))
+
+    def reset(self, rng: jax.Array, obstacles=None, strength=None) -> State:
+        """Default pose at rest, activations 0.05, a new course (see ``make_course``)."""
+        key_course, key_next = jax.random.split(rng)
+        course = self.make_course(key_course, obstacles, strength)
+        data = self._place_obstacles(self._data0, course)
+        obs = self._observe(data, course)
+        zero = jnp.zeros((), jnp.float32)
+        info = {
+            "course": course, "steps": jnp.zeros((), jnp.int32), "key": key_next,
+            "terminal_obs": obs, "truncation": zero, "nonfinite_actions": jnp.zeros((), jnp.int32),
+            "nonfinite_sim": zero,
+        }
+        metrics = {"reward/progress": zero, "reward/ligaments": zero, "pelvis_x": data.qpos[self.layout.qpos[1]]}
+        return State(data, obs, zero, zero, metrics, info)
+
+    def _place_obstacles(self, data: mjx.Data, course: Course) -> mjx.Data:
+        if not self.n_slots:
+            return data
+        pos = jnp.stack([course.obstacles[:, 0], course.obstacles[:, 1], jnp.zeros(self.n_slots)], axis=1)
+        mocap_pos = data.mocap_pos.at[self.layout.obstacle_mocap].set(pos.astype(data.mocap_pos.dtype))
+        return data.replace(mocap_pos=mocap_pos)
+
+    def _model_for(self, course: Course) -> mjx.Model:
+        """The MJX model with this course's strengths and (quirks off) obstacle radii."""
+        m = self.mjx_model
+        if self.config.difficulty >= 2:
+            scale = jnp.ones(m.nu).at[RIGHT_PSOAS].set(course.strength[1]).at[self._left_psoas].set(course.strength[0])
+            m = m.replace(actuator_gainprm=m.actuator_gainprm.at[:, 2].multiply(scale),
+                          actuator_biasprm=m.actuator_biasprm.at[:, 2].multiply(scale))
+        if self.n_slots and not self.config.quirks_2017:
+            radius = jnp.where(course.active, course.obstacles[:, 2], 1e-6)
+            m = m.replace(geom_size=m.geom_size.at[self.layout.obstacle_geoms, 0].set(radius))
+        return m
+
+    # -- dynamics ------------------------------------------------------------------------
+
+    def _simulate(self, m: mjx.Model, data: mjx.Data, ctrl: jax.Array) -> mjx.Data:
+        """One control step: ``n_substeps`` physics steps with ligament torques, then kinematics."""
+        lay = self.layout
+        data = data.replace(ctrl=ctrl)
+
+        def substep(d, _):
+            tau = mdl.ligament_torques(jnp, d.qpos[lay.qpos[3:]], d.qvel[lay.qvel[3:]], self._lig_params)
+            d = d.replace(qfrc_applied=jnp.zeros_like(d.qfrc_applied).at[lay.ligament_dofs].set(tau))
+            return mjx.step(m, d), None
+
+        # mjx.step returns some integer fields in the default int dtype (int64 under x64).
+        cast = lambda new, old: jax.tree.map(lambda a, b: a.astype(b.dtype), new, old)
+        data, _ = jax.lax.scan(lambda d, x: (cast(substep(d, x)[0], d), None), data, None, length=self.n_substeps)
+        # mjx.step leaves positions of the pre-integration state: refresh them for the observation.
+        data = mjx.kinematics(m, data)
+        data = mjx.com_pos(m, data)
+        return mjx.com_vel(m, data)
+
+    def _observe(self, data: mjx.Data, course: Course) -> jax.Array:
+        lay = self.layout
+        com = data.subtree_com[lay.human_root]
+        bodies = lay.human_bodies
+        com_vel = mdl.com_velocity(jnp, data.cvel[bodies], data.xipos[bodies], com, self.mjx_model.body_mass[bodies])
+        return observation(jnp, data.qpos, data.qvel, data.xpos, com, com_vel, course.obstacles,
+                           course.active, course.strength, lay).astype(jnp.float32)
+
+    def ligament_torques(self, data: mjx.Data) -> jax.Array:
+        """(6,) ligament generalized forces (N m) at ``data``."""
+        lay = self.layout
+        return mdl.ligament_torques(jnp, data.qpos[lay.qpos[3:]], data.qvel[lay.qvel[3:]], self._lig_params)
+
+    def step(self, state: State, action: jax.Array) -> State:
+        lay = self.layout
+        info = state.info
+        course = info["course"]
+        bad = ~jnp.isfinite(action)
+        action = jnp.clip(jnp.where(bad, 0.0, action), 0.0, 1.0)
+        data = self._simulate(self._model_for(course), state.pipeline_state, action)
+
+        finite = jnp.all(jnp.isfinite(data.qpos)) & jnp.all(jnp.isfinite(data.qvel)) & jnp.all(jnp.isfinite(data.act))
+        data = jax.tree.map(lambda new, old: jnp.where(finite, new, old), data, state.pipeline_state)
+        obs = self._observe(data, course)
+        progress = data.qpos[lay.qpos[1]] - state.pipeline_state.qpos[lay.qpos[1]]
+        penalty = LIGAMENT_PENALTY * jnp.sqrt(jnp.sum(self.ligament_torques(data) ** 2))
+        reward = jnp.where(finite, progress - penalty, 0.0)
+        steps = info["steps"] + 1
+        fell = data.qpos[lay.qpos[2]] < FALL_HEIGHT
+        timeout = steps >= self.config.max_episode_steps
+        done = fell | timeout | ~finite
+        new_info = {
+            **info, "steps": steps, "terminal_obs": obs,
+            "truncation": (timeout & ~fell & finite).astype(jnp.float32),
+            "nonfinite_actions": jnp.sum(bad).astype(jnp.int32),
+            "nonfinite_sim": (~finite).astype(jnp.float32),
+        }
+        f32 = lambda x: x.astype(jnp.float32)
+        metrics = {"reward/progress": f32(jnp.where(finite, progress, 0.0)), "reward/ligaments": f32(-penalty),
+                   "pelvis_x": data.qpos[lay.qpos[1]]}
+        stepped = State(data, obs, reward.astype(jnp.float32), done.astype(jnp.float32), metrics, new_info)
+        if not self.config.auto_reset:
+            return stepped
+        fresh = self.reset(info["key"])
+        fresh_info = {**fresh.info, **{k: new_info[k] for k in ("terminal_obs", "truncation", "nonfinite_actions",
+                                                                 "nonfinite_sim")}}
+        pick = lambda a, b: jax.tree.map(lambda x, y: jnp.where(done, x, y), a, b)
+        return stepped.replace(
+            pipeline_state=pick(fresh.pipeline_state, data), obs=pick(fresh.obs, obs),
+            info=pick(fresh_info, new_info))

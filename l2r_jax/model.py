@@ -1,0 +1,154 @@
+"""The simulated model: the generated MJCF plus obstacles, and the laws MuJoCo lacks.
+
+Everything here is shared by the MJX environment and by plain-MuJoCo users (CPU runner,
+tests): one definition of the model layout, the ligament law and the obstacle bodies.
+Functions over arrays take ``xp`` (``numpy`` or ``jax.numpy``) so that both use the same code.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from pathlib import Path
+
+import mujoco
+import numpy as np
+
+from l2r_jax.names import FOOT_SPHERES, MUSCLE_NAMES
+
+MODEL_PATH = Path(__file__).resolve().parent.parent / "models" / "gait9dof18musc.xml"  # install with pip -e
+
+# The 9 independent coordinates, in the observation's order.
+PELVIS = ("pelvis_tilt", "pelvis_tx", "pelvis_ty")
+LEG_JOINTS = ("hip_flexion_r", "knee_angle_r", "ankle_angle_r", "hip_flexion_l", "knee_angle_l",
+              "ankle_angle_l")
+OBSERVED_BODIES = ("head", "pelvis", "torso", "toes_l", "toes_r", "talus_l", "talus_r")
+OBSTACLE_RADIUS_2017 = 0.1  # m: the radius every obstacle collided with in 2017 (quirk 2)
+PARKED_OBSTACLE = (0.0, -0.1, 0.0)  # (x, y, r) of an unused slot, as in the original
+
+
+@dataclasses.dataclass(frozen=True)
+class Layout:
+    """Indices into MuJoCo arrays, read from the compiled model by name."""
+
+    qpos: np.ndarray  # (9,) pelvis tilt, x, y, then LEG_JOINTS
+    qvel: np.ndarray  # (9,)
+    ligament_dofs: np.ndarray  # (6,) dof of each ligament's coordinate
+    ligament_params: np.ndarray  # (6, 5) K (N m/rad), q_low, q_up (rad), damping (N m s/rad), transition (rad)
+    observed_bodies: np.ndarray  # (7,) body ids, OBSERVED_BODIES order
+    human_root: int  # pelvis body id: subtree_com[human_root] is the human's centre of mass
+    human_bodies: np.ndarray  # ids of the human's bodies (obstacles excluded)
+    obstacle_bodies: np.ndarray  # (n,) mocap body ids
+    obstacle_mocap: np.ndarray  # (n,) mocap indices
+    obstacle_geoms: np.ndarray  # (n,) geom ids
+
+
+def build(max_obstacles: int = 0, model_path: str | Path = MODEL_PATH) -> mujoco.MjModel:
+    """Compile the MJCF with ``max_obstacles`` obstacle slots.
+
+    Each obstacle is a mocap body (mass 1e-4 kg, like the original) holding a sphere that
+    collides only with the four foot spheres (explicit pairs, no friction). Positions and,
+    when the 2017 quirk is off, radii are set per episode in ``mjData.mocap_pos`` and
+    ``mjModel.geom_size``.
+    """
+    if not 0 <= max_obstacles <= 20:
+        raise ValueError(f"max_obstacles must be in [0, 20] (the 2017 generator's cap), got {max_obstacles}")
+    if not Path(model_path).is_file():
+        raise FileNotFoundError(f"no MJCF at {model_path}; install l2r_jax from its repository (pip install -e .)")
+    spec = mujoco.MjSpec.from_file(str(model_path))
+    for i in range(max_obstacles):
+        body = spec.worldbody.add_body(name=f"obstacle_{i}", mocap=True,
+                                       pos=[PARKED_OBSTACLE[0], PARKED_OBSTACLE[1], 0.0])
+        body.mass = 1e-4
+        body.inertia = [1e-8, 1e-8, 1e-8]
+        body.explicitinertial = True
+        body.add_geom(name=f"obstacle_{i}", type=mujoco.mjtGeom.mjGEOM_SPHERE,
+                      size=[OBSTACLE_RADIUS_2017, 0, 0], rgba=[0.6, 0.4, 0.2, 1],
+                      contype=0, conaffinity=0)
+        for foot in FOOT_SPHERES:
+            # OpenSim's Hunt-Crossley obstacle (stiffness 1e7) is far stiffer than the feet:
+            # the stiffest soft contact that stays stable at this timestep.
+            spec.add_pair(name=f"obstacle_{i}-{foot}", geomname1=f"obstacle_{i}", geomname2=foot,
+                          condim=1, solref=[2 * spec.option.timestep, 1.0])
+    return spec.compile()
+
+
+def layout(m: mujoco.MjModel) -> Layout:
+    def jid(name):
+        return mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, name)
+
+    def bid(name):
+        i = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, name)
+        if i < 0:
+            raise ValueError(f"model has no body {name!r}")
+        return i
+
+    joints = [jid(n) for n in PELVIS + LEG_JOINTS]
+    if min(joints) < 0:
+        raise ValueError(f"model lacks one of the joints {PELVIS + LEG_JOINTS}")
+    names = [mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_ACTUATOR, i) for i in range(m.nu)]
+    if tuple(names) != MUSCLE_NAMES:
+        raise ValueError(f"actuators must be {MUSCLE_NAMES} in this order, got {names}")
+    ligament_joints = [jid(n) for n in LEG_JOINTS]
+    params = []
+    for n in LEG_JOINTS:
+        i = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_NUMERIC, f"ligament:{n}")
+        if i < 0:
+            raise ValueError(f"model lacks custom numeric 'ligament:{n}'")
+        adr = m.numeric_adr[i]
+        params.append(m.numeric_data[adr:adr + 5])
+    obstacles = [i for i in range(m.nbody) if (mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_BODY, i) or "").startswith("obstacle_")]
+    root = bid("pelvis")
+    return Layout(
+        qpos=m.jnt_qposadr[joints].copy(),
+        qvel=m.jnt_dofadr[joints].copy(),
+        ligament_dofs=m.jnt_dofadr[ligament_joints].copy(),
+        ligament_params=np.array(params),
+        observed_bodies=np.array([bid(n) for n in OBSERVED_BODIES]),
+        human_root=root,
+        human_bodies=np.array([i for i in range(m.nbody) if m.body_rootid[i] == root]),
+        obstacle_bodies=np.array(obstacles, dtype=int),
+        obstacle_mocap=m.body_mocapid[obstacles].astype(int) if obstacles else np.zeros(0, int),
+        obstacle_geoms=np.array([m.body_geomadr[i] for i in obstacles], dtype=int),
+    )
+
+
+def _quintic_step(xp, x):
+    x = xp.clip(x, 0.0, 1.0)
+    return x * x * x * (10.0 + x * (-15.0 + 6.0 * x))
+
+
+def ligament_torques(xp, q, qdot, params):
+    """OpenSim ``CoordinateLimitForce`` generalized forces (N m), shape (..., 6).
+
+    q, qdot: (..., 6) coordinates (rad) and speeds (rad/s); params: (6, 5) from ``Layout``.
+    Stiffness ramps from 0 to K by the quintic step over ``transition`` beyond each limit;
+    damping acts in proportion to the ramp.
+    """
+    k, q_low, q_up, damping, transition = (params[:, i] for i in range(5))
+    ramp_up = _quintic_step(xp, (q - q_up) / transition)
+    ramp_low = _quintic_step(xp, (q_low - q) / transition)
+    return -k * ramp_up * (q - q_up) + k * ramp_low * (q_low - q) - damping * (ramp_up + ramp_low) * qdot
+
+
+def com_velocity(xp, cvel, xipos, root_com, body_mass):
+    """Centre-of-mass velocity (m/s), (3,), of the bodies whose arrays are given.
+
+    cvel: (n, 6) MuJoCo com-based velocities [angular, linear] about ``root_com`` (the
+    subtree centre of mass of their root); xipos: (n, 3) body centres of mass; body_mass: (n,).
+    """
+    v = cvel[:, 3:] + xp.cross(cvel[:, :3], xipos - root_com)
+    return (body_mass[:, None] * v).sum(axis=0) / body_mass.sum()
+
+
+def control_step(m: mujoco.MjModel, d: mujoco.MjData, lay: Layout, ctrl, n_substeps: int) -> None:
+    """C MuJoCo twin of ``RunEnv``'s physics: ``n_substeps`` steps with ligament torques, then
+    positions, centre of mass and its velocity refreshed for the observation (in place)."""
+    d.ctrl[:] = ctrl
+    for _ in range(n_substeps):
+        d.qfrc_applied[:] = 0.0
+        d.qfrc_applied[lay.ligament_dofs] = ligament_torques(
+            np, d.qpos[lay.qpos[3:]], d.qvel[lay.qvel[3:]], lay.ligament_params)
+        mujoco.mj_step(m, d)
+    mujoco.mj_kinematics(m, d)
+    mujoco.mj_comPos(m, d)
+    mujoco.mj_comVel(m, d)

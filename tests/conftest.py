@@ -1,0 +1,60 @@
+"""Shared, session-scoped environments and compiled functions (JAX compiles slowly on CPU)."""
+
+import jax
+import jax.numpy as jnp
+import pytest
+
+import l2r_jax
+from l2r_jax import original
+
+NUM_ENVS = 8
+
+
+class Compiled:
+    """An env with its jitted batched reset/step and a jitted single-env rollout."""
+
+    def __init__(self, env):
+        self.env = env
+        self.reset = jax.jit(jax.vmap(env.reset))
+        self.step = jax.jit(jax.vmap(env.step))
+
+        def rollout(state, actions):  # actions: [T, 18]
+            def body(s, a):
+                s = env.step(s, a)
+                return s, s
+            return jax.lax.scan(body, state, actions)
+
+        self.rollout = jax.jit(rollout)
+
+    def reset_batch(self, seed=0, n=NUM_ENVS):
+        return self.reset(jax.random.split(jax.random.PRNGKey(seed), n))
+
+
+@pytest.fixture(scope="session")
+def flat():
+    """Difficulty 0, the default env."""
+    return Compiled(l2r_jax.RunEnv())
+
+
+@pytest.fixture(scope="session")
+def flat_no_reset():
+    return Compiled(l2r_jax.RunEnv(auto_reset=False))
+
+
+@pytest.fixture(scope="session")
+def round2():
+    """Round 2 of the challenge: difficulty 2, 10 obstacles, 2017 quirks."""
+    return Compiled(l2r_jax.RunEnv(difficulty=2, max_obstacles=10))
+
+
+@pytest.fixture(scope="session")
+def osim_path():
+    """The original gait9dof18musc.osim (``python -m l2r_jax.original`` fetches it; .ci/run does)."""
+    path = original.cached_path()
+    if not path.is_file():
+        pytest.skip(f"original model not found at {path}: run `python -m l2r_jax.original` or set L2R_OSIM")
+    return path
+
+
+def zeros_action(n=NUM_ENVS):
+    return jnp.zeros((n, 18))

@@ -1,0 +1,296 @@
+"""RunEnv, the graded 2017 environment in MJX: the specification as tests."""
+
+from pathlib import Path
+
+import brax.envs.base
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+import pytest
+
+import l2r_jax
+from l2r_jax import model as mdl
+from l2r_jax.obstacles import obstacles_2017
+
+from conftest import NUM_ENVS, zeros_action
+
+
+def first(tree, i=0):
+    return jax.tree.map(lambda x: x[i], tree)
+
+
+def test_implements_brax_env(flat):
+    env = flat.env
+    assert isinstance(env, brax.envs.base.Env)
+    assert (env.observation_size, env.action_size, env.backend, env.dt) == (41, 18, "mjx", 0.01)
+    assert env.n_substeps * env.mj_model.opt.timestep == pytest.approx(0.01)
+
+
+@pytest.mark.parametrize("name", ["flat", "round2"])
+def test_jitted_reset_and_step_over_a_batch_have_shapes_and_no_nans(name, request):
+    c = request.getfixturevalue(name)
+    state = c.reset_batch()
+    key = jax.random.PRNGKey(3)
+    for _ in range(3):
+        key, k = jax.random.split(key)
+        state = c.step(state, jax.random.uniform(k, (NUM_ENVS, 18)))
+    assert state.obs.shape == (NUM_ENVS, 41) and state.obs.dtype == jnp.float32
+    assert state.reward.shape == state.done.shape == (NUM_ENVS,)
+    assert np.isfinite(state.obs).all() and np.isfinite(state.reward).all()
+    assert not state.done.any()
+
+
+def test_reset_observation_equals_mujoco_data_and_the_spec(flat):
+    obs = np.asarray(flat.reset_batch().obs[0])
+    m = flat.env.mj_model
+    d = mujoco.MjData(m)
+    mujoco.mj_resetDataKeyframe(m, d, 0)
+    mujoco.mj_forward(m, d)
+    mujoco.mj_subtreeVel(m, d)
+    joint = lambda n: d.joint(n).qpos[0]
+    pelvis = d.body("pelvis").id
+    expected = np.concatenate([
+        [joint("pelvis_tilt"), joint("pelvis_tx"), joint("pelvis_ty")], np.zeros(3),
+        [joint(n) for n in ("hip_flexion_r", "knee_angle_r", "ankle_angle_r", "hip_flexion_l",
+                            "knee_angle_l", "ankle_angle_l")], np.zeros(6),
+        d.subtree_com[pelvis][:2], d.subtree_linvel[pelvis][:2],
+        *[d.body(b).xpos[:2] for b in ("head", "pelvis", "torso", "toes_l", "toes_r", "talus_l", "talus_r")],
+        [1.0, 1.0], [100.0, 0.0, 0.0],
+    ])
+    np.testing.assert_allclose(obs, expected, atol=1e-6)
+    # OpenSim 4.6 at reset: pelvis (x, y) = (0, 0.91), tilt -0.05; centre of mass; head.
+    np.testing.assert_allclose(obs[[0, 1, 2, 18, 19, 22, 23]],
+                               [-0.05, 0, 0.91, -0.0697, 0.9708, 0.0072, 1.5366], atol=5e-4)
+
+
+def test_reward_is_pelvis_progress_minus_ligament_penalty(flat):
+    state = flat.reset_batch()
+    nxt = flat.step(state, jax.random.uniform(jax.random.PRNGKey(0), (NUM_ENVS, 18)))
+    lay = flat.env.layout
+    for i in range(NUM_ENVS):
+        q0 = np.asarray(state.pipeline_state.qpos[i], float)
+        q1, qd1 = np.asarray(nxt.pipeline_state.qpos[i], float), np.asarray(nxt.pipeline_state.qvel[i], float)
+        tau = mdl.ligament_torques(np, q1[lay.qpos[3:]], qd1[lay.qvel[3:]], lay.ligament_params)
+        expected = (q1[lay.qpos[1]] - q0[lay.qpos[1]]) - 1e-7 * np.sqrt(np.sum(tau ** 2))
+        assert float(nxt.reward[i]) == pytest.approx(expected, abs=1e-6)
+        assert float(nxt.metrics["reward/progress"][i]) == pytest.approx(q1[lay.qpos[1]] - q0[lay.qpos[1]], abs=1e-6)
+
+
+@pytest.fixture(scope="module")
+def passive_fall(flat_no_reset):
+    """Zero excitation for 2 s from the default pose, no auto-reset."""
+    state = first(flat_no_reset.reset_batch(n=1))
+    _, traj = flat_no_reset.rollout(state, jnp.zeros((200, 18)))
+    return traj
+
+
+def test_episode_ends_when_the_pelvis_drops_below_065(passive_fall):
+    pelvis_y = np.asarray(passive_fall.obs[:, 2])
+    done = np.asarray(passive_fall.done)
+    below = np.flatnonzero(pelvis_y < 0.65)
+    assert below.size, "the passive model should fall within 2 s"
+    t = below[0]
+    assert done[t] == 1 and not done[:t].any()
+    assert np.asarray(passive_fall.info["truncation"])[t] == 0
+
+
+AGREEMENT_SCRIPT = """
+import sys, jax, numpy as np, mujoco
+jax.config.update("jax_enable_x64", sys.argv[1] == "64")
+import jax.numpy as jnp
+import l2r_jax
+from l2r_jax import model as mdl
+env = l2r_jax.RunEnv(auto_reset=False)
+actions = np.random.default_rng(0).uniform(0, 1, (100, 18))
+def body(s, a):
+    s = env.step(s, a)
+    return s, s.pipeline_state.qpos
+_, qpos_mjx = jax.jit(lambda s, a: jax.lax.scan(body, s, a))(env.reset(jax.random.PRNGKey(0)), jnp.asarray(actions))
+m = env.mj_model
+d = mujoco.MjData(m)
+mujoco.mj_resetDataKeyframe(m, d, 0)
+qpos_c = []
+for a in actions:
+    mdl.control_step(m, d, env.layout, a, env.n_substeps)
+    qpos_c.append(d.qpos.copy())
+np.save(sys.argv[2], np.stack([np.array(qpos_c), np.asarray(qpos_mjx, float)]))
+"""
+
+
+def agreement(tmp_path, precision):
+    import subprocess
+    import sys
+
+    out = tmp_path / f"qpos{precision}.npy"
+    subprocess.run([sys.executable, "-c", AGREEMENT_SCRIPT, precision, str(out)], check=True,
+                   cwd=Path(__file__).parent.parent)
+    qpos_c, qpos_mjx = np.load(out)
+    return qpos_c, np.abs(qpos_c - qpos_mjx).max(axis=1)
+
+
+def test_mjx_agrees_with_c_mujoco_over_100_control_steps_in_float64(tmp_path):
+    """Same model, same law: in float64 MJX follows C MuJoCo to rounding over 1 s of random excitation."""
+    qpos_c, err = agreement(tmp_path, "64")
+    assert (qpos_c[:, 1] < 0.65).any()  # the run includes the fall and the contacts it makes
+    assert err.max() < 1e-9, err.max()
+
+
+def test_mjx_in_float32_stays_close_to_c_mujoco_until_the_fall(tmp_path):
+    """float32 rounding, amplified by the stiff knee equalities: measured 1.3e-2 (m or rad) at most."""
+    qpos_c, err = agreement(tmp_path, "32")
+    fall = np.argmax(qpos_c[:, 1] < 0.65)
+    assert fall > 30
+    assert err[:10].max() < 1e-3 and err[:fall].max() < 0.02, err[:fall].max()
+
+
+def test_step_limit_truncates_the_episode(flat_no_reset):
+    state = flat_no_reset.reset_batch()
+    state = state.replace(info={**state.info, "steps": jnp.full(NUM_ENVS, 999, jnp.int32)})
+    nxt = flat_no_reset.step(state, zeros_action())
+    assert nxt.done.all() and (nxt.info["truncation"] == 1).all()
+    assert (nxt.info["steps"] == 1000).all()
+
+
+def test_auto_reset_starts_a_new_episode_inside_step(round2):
+    state = round2.reset_batch()
+    state = state.replace(info={**state.info, "steps": state.info["steps"].at[2].set(999)})
+    nxt = round2.step(state, zeros_action())
+    assert np.asarray(nxt.done).tolist() == [0, 0, 1, 0, 0, 0, 0, 0]
+    fresh = round2.reset(state.info["key"])  # the new episode comes from the stored key
+    np.testing.assert_array_equal(nxt.obs[2], fresh.obs[2])
+    np.testing.assert_array_equal(nxt.pipeline_state.qpos[2], fresh.pipeline_state.qpos[2])
+    np.testing.assert_array_equal(nxt.info["course"].obstacles[2], fresh.info["course"].obstacles[2])
+    assert int(nxt.info["steps"][2]) == 0 and int(nxt.info["steps"][0]) == 1
+    assert not np.array_equal(nxt.info["terminal_obs"][2], nxt.obs[2])  # the finished episode's end
+    np.testing.assert_array_equal(nxt.info["terminal_obs"][0], nxt.obs[0])
+
+
+def test_same_key_same_course_and_trajectory(round2):
+    actions = jax.random.uniform(jax.random.PRNGKey(5), (NUM_ENVS, 18))
+    a = round2.step(round2.reset_batch(seed=1), actions)
+    b = round2.step(round2.reset_batch(seed=1), actions)
+    for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(b)):
+        np.testing.assert_array_equal(x, y)
+    c = round2.reset_batch(seed=2)
+    assert not np.array_equal(a.info["course"].obstacles, c.info["course"].obstacles)
+
+
+def test_each_env_of_a_batch_has_its_own_course(round2):
+    state = round2.reset_batch()
+    obstacles = np.asarray(state.info["course"].obstacles)
+    assert obstacles.shape == (NUM_ENVS, 10, 3)
+    assert len({tuple(o[0]) for o in obstacles}) == NUM_ENVS
+    np.testing.assert_array_equal(state.pipeline_state.qpos, np.broadcast_to(state.pipeline_state.qpos[0], (NUM_ENVS, 13)))
+
+
+def test_observation_reports_the_next_obstacle_and_the_strengths(round2):
+    state = round2.reset_batch()
+    obs = np.asarray(state.obs)
+    course = state.info["course"]
+    for i in range(NUM_ENVS):
+        x, y, r = np.asarray(course.obstacles[i, 0])  # x-sorted; all lie ahead of x = 0 at reset
+        np.testing.assert_allclose(obs[i, 38:41], [x - obs[i, 1], y, r], atol=1e-6)
+        np.testing.assert_array_equal(obs[i, 36:38], course.strength[i])
+    assert (obs[:, 36:38] >= 0.5).all() and len(np.unique(obs[:, 36])) == NUM_ENVS
+
+
+def test_next_obstacle_is_the_first_whose_far_edge_is_ahead():
+    env = l2r_jax.RunEnv(difficulty=1, max_obstacles=3)
+    course = env.make_course(obstacles=[[1.0, 0.0, 0.1], [2.0, 0.01, 0.2], [3.0, 0.0, 0.05]])
+    lay = env.layout
+    data = env._data0
+    def obs_at(pelvis_x):
+        d = data.replace(qpos=data.qpos.at[lay.qpos[1]].set(pelvis_x))
+        return np.asarray(l2r_jax.observation(jnp, d.qpos, d.qvel, d.xpos, d.subtree_com[1], jnp.zeros(3),
+                                              course.obstacles, course.active, course.strength, lay))
+    np.testing.assert_allclose(obs_at(1.05)[38:41], [-0.05, 0.0, 0.1], atol=1e-6)  # 1 + 0.1 >= 1.05
+    np.testing.assert_allclose(obs_at(1.2)[38:41], [0.8, 0.01, 0.2], atol=1e-6)
+    np.testing.assert_allclose(obs_at(3.1)[38:41], [100, 0, 0])
+
+
+def test_reset_accepts_the_graded_obstacles_and_strengths(round2):
+    obstacles, strength = obstacles_2017(3, 2, 10)
+    state = jax.jit(round2.env.reset)(jax.random.PRNGKey(0), obstacles, strength)
+    np.testing.assert_allclose(state.info["course"].obstacles, obstacles, rtol=1e-6)
+    assert state.info["course"].active.all()
+    np.testing.assert_allclose(state.obs[36:38], strength, rtol=1e-6)
+    np.testing.assert_allclose(state.obs[38:41], [obstacles[0, 0], obstacles[0, 1], obstacles[0, 2]], rtol=1e-6)
+
+
+def test_fewer_obstacles_than_slots_park_the_rest(round2):
+    course = round2.env.make_course(obstacles=[[2.0, 0.0, 0.1]])
+    assert course.active.tolist() == [True] + [False] * 9
+    np.testing.assert_allclose(course.obstacles[1:], np.tile([0.0, -0.1, 0.0], (9, 1)))
+    with pytest.raises(ValueError, match="slots"):
+        round2.env.make_course(obstacles=np.zeros((11, 3)))
+
+
+@pytest.mark.parametrize("quirks, left_muscle", [(True, 11), (False, 12)])
+def test_left_psoas_strength_goes_to_muscle_11_under_the_2017_quirk(quirks, left_muscle):
+    env = l2r_jax.RunEnv(difficulty=2, max_obstacles=3, quirks_2017=quirks)
+    course = env.make_course(obstacles=np.zeros((3, 3)), strength=[0.6, 0.8])
+    f0 = env.mjx_model.actuator_gainprm[:, 2]
+    scaled = np.asarray(env._model_for(course).actuator_gainprm[:, 2] / f0)
+    expected = np.ones(18)
+    expected[left_muscle], expected[3] = 0.6, 0.8
+    np.testing.assert_allclose(scaled, expected, rtol=1e-6)
+
+
+@pytest.mark.parametrize("quirks, radius", [(True, 0.1), (False, 0.03)])
+def test_obstacles_collide_as_r01_under_the_2017_quirk(quirks, radius):
+    env = l2r_jax.RunEnv(difficulty=1, max_obstacles=3, quirks_2017=quirks)
+    course = env.make_course(obstacles=[[2.0, 0.0, 0.03]])
+    sizes = np.asarray(env._model_for(course).geom_size[env.layout.obstacle_geoms, 0])
+    assert sizes[0] == pytest.approx(radius)
+
+
+def test_parked_obstacle_slot_just_touches_the_toes():
+    """Spec: a slot parked at (0, -0.1) colliding as r = 0.1 touches the toes by about 0.07 mm."""
+    m = mdl.build(1)
+    d = mujoco.MjData(m)
+    mujoco.mj_resetDataKeyframe(m, d, 0)
+    d.mocap_pos[0] = [0.0, -0.1, 0.0]
+    mujoco.mj_forward(m, d)
+    obstacle = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, "obstacle_0")
+    dists = [d.contact[i].dist for i in range(d.ncon) if obstacle in (d.contact[i].geom1, d.contact[i].geom2)]
+    assert len(dists) == 2  # both toes, nothing else
+    assert all(-2e-4 < x < 0 for x in dists), dists
+
+
+def test_nan_actions_are_zero_and_counted(flat):
+    state = flat.reset_batch()
+    bad = zeros_action().at[1, 4].set(jnp.nan).at[1, 7].set(jnp.inf).at[2, 0].set(-jnp.inf)
+    a = flat.step(state, bad)
+    b = flat.step(state, zeros_action())
+    np.testing.assert_array_equal(a.obs, b.obs)
+    assert np.asarray(a.info["nonfinite_actions"]).tolist() == [0, 2, 1, 0, 0, 0, 0, 0]
+
+
+def test_non_finite_simulation_ends_only_that_episode(flat):
+    state = flat.reset_batch()
+    state = flat.step(state, jnp.full((NUM_ENVS, 18), 0.3))
+    poisoned = state.replace(pipeline_state=state.pipeline_state.replace(
+        qvel=state.pipeline_state.qvel.at[3, 0].set(jnp.nan)))
+    a = flat.step(poisoned, zeros_action())
+    b = flat.step(state, zeros_action())
+    assert np.asarray(a.done).tolist() == [0, 0, 0, 1, 0, 0, 0, 0]
+    assert np.asarray(a.info["nonfinite_sim"]).tolist() == [0, 0, 0, 1, 0, 0, 0, 0]
+    assert np.isfinite(a.obs).all() and np.isfinite(a.reward).all()
+    others = np.array([0, 1, 2, 4, 5, 6, 7])
+    np.testing.assert_array_equal(a.obs[others], b.obs[others])
+
+
+@pytest.mark.parametrize("kwargs, match", [
+    (dict(difficulty=3), "difficulty"), (dict(max_obstacles=21), "max_obstacles"),
+    (dict(max_obstacles=2.5), "max_obstacles"), (dict(max_episode_steps=0), "max_episode_steps"),
+    (dict(solver_iterations=0), "solver_iterations"), (dict(model_path="/nonexistent.xml"), "model_path"),
+])
+def test_bad_settings_fail_with_a_clear_message(kwargs, match):
+    with pytest.raises(ValueError, match=match):
+        l2r_jax.RunEnv(**kwargs)
+
+
+def test_unknown_setting_is_refused():
+    with pytest.raises(TypeError):
+        l2r_jax.RunEnv(dificulty=1)

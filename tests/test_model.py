@@ -1,0 +1,198 @@
+"""The MJCF model: structure, kinematics, ligaments, contact, and its conversion from the .osim."""
+
+import mujoco
+import numpy as np
+import pytest
+from mujoco import mjx
+
+from l2r_jax import convert, model as mdl, osim
+from l2r_jax.names import MUSCLE_NAMES
+
+# Default-pose body origins and centre of mass measured in OpenSim 4.6 (runenv-2017 spec), m.
+OPENSIM_DEFAULT = {
+    "pelvis": (0.0, 0.91), "head": (0.0072, 1.5366), "torso": (-0.0965, 0.9964),
+    "toes_r": (0.008, -0.0274), "talus_r": (-0.1197, 0.023),
+}
+OPENSIM_COM = (-0.0697, 0.9708)
+
+
+@pytest.fixture(scope="module")
+def mj():
+    m = mdl.build(0)
+    d = mujoco.MjData(m)
+    mujoco.mj_resetDataKeyframe(m, d, 0)
+    mujoco.mj_forward(m, d)
+    return m, d
+
+
+def simulate(m, actions):
+    """C MuJoCo from the keyframe through control steps of the given excitations."""
+    lay = mdl.layout(m)
+    d = mujoco.MjData(m)
+    mujoco.mj_resetDataKeyframe(m, d, 0)
+    for a in actions:
+        mdl.control_step(m, d, lay, a, round(0.01 / m.opt.timestep))
+    return d
+
+
+def test_loads_in_mujoco_and_mjx(mj):
+    m, _ = mj
+    mx = mjx.put_model(m)
+    assert mx.nq == m.nq == 13 and mx.nu == 18
+
+
+def test_actuators_are_the_18_muscles_in_challenge_order(mj):
+    m, _ = mj
+    names = [mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_ACTUATOR, i) for i in range(m.nu)]
+    assert names == list(MUSCLE_NAMES)
+    assert names[:9] == ["hamstrings_r", "bifemsh_r", "glut_max_r", "iliopsoas_r", "rect_fem_r",
+                         "vasti_r", "gastroc_r", "soleus_r", "tib_ant_r"]
+    assert all(m.actuator_dyntype == mujoco.mjtDyn.mjDYN_MUSCLE)
+    assert all(m.actuator_gaintype == mujoco.mjtGain.mjGAIN_MUSCLE)
+    assert all(m.actuator_biastype == mujoco.mjtBias.mjBIAS_MUSCLE)
+    np.testing.assert_allclose(m.actuator_dynprm[:, :2], np.tile([0.01, 0.04], (18, 1)))
+
+
+def test_nine_independent_degrees_of_freedom(mj):
+    m, _ = mj
+    # 13 dofs, of which the 4 knee slides are each tied to a knee angle by a joint equality.
+    assert m.nv == 13
+    assert m.neq == 4 and all(m.eq_type == mujoco.mjtEq.mjEQ_JOINT)
+    coupled = {mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_JOINT, j) for j in m.eq_obj1id}
+    assert coupled == {"knee_angle_r_tx", "knee_angle_r_ty", "knee_angle_l_tx", "knee_angle_l_ty"}
+    assert m.nv - m.neq == 9
+    assert not any(m.jnt_limited)  # OpenSim does not clamp coordinates; ligaments resist
+
+
+def test_default_pose_matches_opensim(mj):
+    m, d = mj
+    for body, xy in OPENSIM_DEFAULT.items():
+        np.testing.assert_allclose(d.body(body).xpos[:2], xy, atol=5e-4, err_msg=body)
+    np.testing.assert_allclose(d.subtree_com[d.body("pelvis").id][:2], OPENSIM_COM, atol=5e-4)
+    assert m.body_subtreemass[d.body("pelvis").id] == pytest.approx(79.6646, abs=1e-3)
+    np.testing.assert_allclose(m.opt.gravity, [0, -9.80665, 0])
+
+
+def test_ankle_ranges_differ_left_and_right_as_in_the_file(mj):
+    m, _ = mj
+    np.testing.assert_allclose(m.joint("ankle_angle_r").range, [-1.5708, 1.5708], atol=1e-4)
+    np.testing.assert_allclose(m.joint("ankle_angle_l").range, [-1.0472, 1.0472], atol=1e-4)
+
+
+def test_knee_translation_follows_the_spline_during_motion(mj, osim_path):
+    m, _ = mj
+    d = simulate(m, np.random.default_rng(0).uniform(0, 1, (30, 18)))
+    tibia = osim.load(osim_path).body("tibia_r")
+    q = d.joint("knee_angle_r").qpos[0]
+    sx, sy = tibia.translation_splines
+    assert d.joint("knee_angle_r_tx").qpos[0] == pytest.approx(float(sx(q)), abs=1e-3)
+    assert d.joint("knee_angle_r_ty").qpos[0] == pytest.approx(float(sy(q)), abs=1e-3)
+
+
+DEG = np.pi / 180
+
+
+@pytest.mark.parametrize("q_deg, qdot, expected", [
+    (0.0, 0.0, 0.0),  # inside the limits: no torque
+    (120.0, 5.0, 0.0),  # at the upper limit the ramp is 0
+    (135.0, 0.0, -20 * 15),  # past the transition: full stiffness, 20 N m/deg * 15 deg
+    (125.0, 0.0, -20 * 5 * 0.5),  # halfway through the transition: quintic step = 0.5
+    (-45.0, 0.0, 20 * 15),  # past the lower limit
+    (135.0, 2.0, -20 * 15 - 0.25 / DEG * 2.0),  # damping 0.25 N m s/deg at full ramp
+])
+def test_ligament_law_is_opensims_coordinate_limit_force(mj, q_deg, qdot, expected):
+    m, _ = mj
+    lay = mdl.layout(m)
+    q = np.full(6, q_deg * DEG)
+    tau = mdl.ligament_torques(np, q, np.full(6, qdot), lay.ligament_params)
+    assert tau[0] == pytest.approx(expected, rel=1e-6, abs=1e-9)  # hip_flexion_r: [-30, 120] deg
+
+
+def test_knee_and_ankle_ligament_limits(mj):
+    lay = mdl.layout(mj[0])
+    np.testing.assert_allclose(lay.ligament_params[1, 1:3] / DEG, [-140, 10])
+    np.testing.assert_allclose(lay.ligament_params[2, 1:3] / DEG, [-40, 20])
+
+
+def test_standing_vertical_force_per_foot_close_to_opensim(mj):
+    m, d = mj
+    per_foot = {"r": 0.0, "l": 0.0}
+    force = np.zeros(6)
+    for i in range(d.ncon):
+        mujoco.mj_contactForce(m, d, i, force)
+        name = mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_GEOM, d.contact[i].geom2)
+        per_foot[name[0]] += force[0]
+    for side, f in per_foot.items():
+        assert f == pytest.approx(784.2, rel=0.1), side  # OpenSim 4.6: 297 heel + 487 toe
+
+
+def test_default_start_is_stable_without_excitation(mj):
+    m, _ = mj
+    lay = mdl.layout(m)
+    d = simulate(m, np.zeros((50, 18)))  # 0.5 s
+    assert np.isfinite(d.qpos).all() and d.qpos[lay.qpos[2]] > 0.65
+
+
+def test_obstacles_collide_only_with_the_feet():
+    m = mdl.build(3)
+    lay = mdl.layout(m)
+    assert len(lay.obstacle_mocap) == 3
+    pairs = {frozenset((mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_GEOM, a), mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_GEOM, b)))
+             for a, b in zip(m.pair_geom1, m.pair_geom2)}
+    feet = ("r_heel", "r_toe", "l_heel", "l_toe")
+    assert pairs == {frozenset((f"obstacle_{i}", f)) for i in range(3) for f in feet} | {
+        frozenset(("ground", f)) for f in feet}
+    assert not any(m.geom_contype) and not any(m.geom_conaffinity)  # explicit pairs only
+    np.testing.assert_allclose(m.geom_size[lay.obstacle_geoms, 0], 0.1)
+
+
+def test_build_rejects_too_many_obstacles():
+    with pytest.raises(ValueError, match="max_obstacles"):
+        mdl.build(21)
+
+
+def test_converter_regenerates_the_committed_mjcf(osim_path, tmp_path):
+    out = tmp_path / "gait.xml"
+    convert.main([str(osim_path), "-o", str(out)])
+    assert out.read_text() == mdl.MODEL_PATH.read_text()
+
+
+def test_simm_spline_passes_through_knots_and_extends_linearly():
+    x = np.array([0.0, 1.0, 2.0, 3.0, 5.0])
+    y = np.array([0.0, 1.0, 0.0, 2.0, 1.0])
+    s = osim.SimmSpline(x, y)
+    np.testing.assert_allclose(s(x), y, atol=1e-12)
+    slope = (s(5.0) - s(5.0 - 1e-6)) / 1e-6
+    assert s(6.0) == pytest.approx(1.0 + slope, rel=1e-4)
+    with pytest.raises(ValueError):
+        osim.SimmSpline([0, 1, 2], [0, 1, 0])
+
+
+def test_converter_refuses_a_file_that_is_not_a_model(tmp_path):
+    bad = tmp_path / "bad.osim"
+    bad.write_text("<OpenSimDocument/>")
+    with pytest.raises(ValueError, match="no <Model>"):
+        osim.load(bad)
+
+
+def test_muscle_paths_against_the_original_geometry(osim_path):
+    """Measured path approximation (convert.measure_paths): exact where the original has only
+    fixed points; within 13 mm of length everywhere over the ligaments' joint ranges."""
+    report = convert.measure_paths(osim.load(osim_path), mujoco.MjModel.from_xml_path(str(mdl.MODEL_PATH)), n=7)
+    for name in ("glut_max_r", "soleus_r", "tib_ant_l"):
+        assert report[name]["length_max_error_m"] < 1e-6, name
+    for name, r in report.items():
+        assert r["length_max_error_m"] < 0.013, name
+    assert report["hamstrings_r"]["moment_arm"]["hip_flexion_r"]["rms_rel"] < 0.02
+    assert report["bifemsh_l"]["moment_arm"]["knee_angle_l"]["rms_rel"] < 0.05
+
+
+def test_com_velocity_equals_mujocos_subtree_velocity(mj):
+    m, _ = mj
+    lay = mdl.layout(m)
+    d = simulate(m, np.random.default_rng(1).uniform(0, 1, (20, 18)))
+    mujoco.mj_subtreeVel(m, d)
+    b, root = lay.human_bodies, lay.human_root
+    v = mdl.com_velocity(np, d.cvel[b], d.xipos[b], d.subtree_com[root], m.body_mass[b])
+    assert np.linalg.norm(d.subtree_linvel[root]) > 0.05
+    np.testing.assert_allclose(v, d.subtree_linvel[root], atol=1e-10)
