@@ -1,7 +1,7 @@
 """Control steps per second of RunEnv: MJX batched over num_envs, and C MuJoCo on one thread.
 
     python benchmarks/throughput.py                      # CPU-sized sweep
-    python benchmarks/throughput.py --num-envs 1 1024 16384 65536 --levers 16384
+    python benchmarks/throughput.py --num-envs 1 256 4096 16384 65536 --levers 16384
 
 Every control step is 10 ms of simulated time (``n_substeps`` physics steps), with random
 excitations drawn every step, the observation and the reward included. Prints a markdown
@@ -19,6 +19,7 @@ import jax
 import jax.numpy as jnp
 import mujoco
 import numpy as np
+from mujoco import mjx
 
 import l2r_jax
 from l2r_jax import model as mdl
@@ -78,8 +79,12 @@ def main():
           f"mujoco {mujoco.__version__}, {platform.processor() or platform.machine()}", flush=True)
     rows = []
 
-    def record(label, cfg, n):
+    def record(label, cfg, n, **option):
         env = l2r_jax.RunEnv(**cfg)
+        if option:  # a physics option changed for profiling only
+            for k, v in option.items():
+                setattr(env.mj_model.opt, k, v)
+            env.mjx_model = mjx.put_model(env.mj_model)
         rate, compile_s, nonfinite = mjx_rate(env, n, args.steps)
         row = {"config": label, "num_envs": n, "control_steps_per_s": rate,
                "physics_steps_per_s": rate * env.n_substeps, "compile_s": compile_s,
@@ -94,9 +99,10 @@ def main():
         record("difficulty 0 (default)", {}, n)
     if args.levers:
         n = args.levers
-        record("difficulty 0, 1 solver + 1 line-search iteration", dict(solver_iterations=1, ls_iterations=1), n)
-        record("difficulty 0, 8 solver iterations", dict(solver_iterations=8), n)
-        record("difficulty 2, 10 obstacles", dict(difficulty=2, max_obstacles=10), n)
+        record("4 solver iterations (default 8)", dict(solver_iterations=4), n)
+        record("1 solver + 1 line-search iteration", dict(solver_iterations=1, ls_iterations=1), n)
+        record("contacts disabled", {}, n, disableflags=int(mujoco.mjtDisableBit.mjDSBL_CONTACT))
+        record("difficulty 2, 10 obstacles (40 more contact pairs)", dict(difficulty=2, max_obstacles=10), n)
     rate = c_mujoco_rate()
     rows.append({"config": "C MuJoCo, 1 thread", "num_envs": 1, "control_steps_per_s": rate})
     print(f"\nC MuJoCo, one thread, same MJCF: {rate:,.0f} control steps/s", flush=True)

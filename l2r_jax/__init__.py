@@ -4,6 +4,10 @@
 ``python -m l2r_jax.convert`` do not import JAX and MJX.
 """
 
+from l2r_jax.compat import apply_xla_cpu_workaround
+
+apply_xla_cpu_workaround()
+
 _EXPORTS = {
     "RunEnv": "l2r_jax.env", "EnvConfig": "l2r_jax.env", "Course": "l2r_jax.env",
     "observation": "l2r_jax.env", "obstacles_2017": "l2r_jax.obstacles",
