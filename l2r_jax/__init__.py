@@ -9,8 +9,8 @@ from l2r_jax.compat import apply_xla_cpu_workaround
 apply_xla_cpu_workaround()
 
 _EXPORTS = {
-    "RunEnv": "l2r_jax.env", "EnvConfig": "l2r_jax.env", "Course": "l2r_jax.env",
-    "observation": "l2r_jax.env", "obstacles_2017": "l2r_jax.obstacles",
+    "RunEnv": "l2r_jax.env", "Course": "l2r_jax.env", "EnvConfig": "l2r_jax.task",
+    "observation": "l2r_jax.task", "obstacles_2017": "l2r_jax.obstacles",
 }
 __all__ = list(_EXPORTS)
 

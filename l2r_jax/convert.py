@@ -14,7 +14,7 @@ Skeleton
     becomes slide x, slide y, hinge z, with each slide coupled to the knee angle by a
     quartic ``equality joint`` fitted to OpenSim's spline; only 9 degrees of freedom are
     independent. The equalities use MuJoCo's hardest impedance (solimp 0.9999): with the
-    default (0.9-0.95) the quadriceps pull the tibia 4 cm off the spline, with 0.9999 under 1 mm.
+    default (0.9-0.95) the muscles pull the tibia up to 27 mm off the spline, with 0.9999 about 1 mm.
 
 Muscles (rigid-tendon Thelen 2003 mapped onto MuJoCo's muscle model)
     Each muscle is a MuJoCo muscle actuator (``dyn/gain/bias = muscle``) on a spatial tendon
@@ -79,7 +79,7 @@ NORMALIZED_RANGE = (0.5, 1.6)  # MuJoCo muscle ``range``; with ``lengthrange`` i
 @dataclasses.dataclass(frozen=True)
 class ConvertConfig:
     timestep: float = 0.00125  # s, physics step: 8 per control step (stability: README)
-    iterations: int = 8  # constraint solver iterations (8 converge; 4 do not, and MJX then drifts from C)
+    iterations: int = 8  # constraint solver iterations (8 converge; with 4, MJX drifts from C MuJoCo)
     ls_iterations: int = 8  # line-search iterations
     mu: float = 0.8  # foot-ground friction (static = dynamic in the file)
     contact_dampratio: float = 1.0  # foot-ground damping ratio of the MuJoCo soft contact
@@ -174,51 +174,49 @@ def fit_path(model: osim.OsimModel, muscle: osim.Muscle, n: int):
                      "moving_replaced": [p.name for p in muscle.path if p.moving is not None]}
 
 
-def thelen_curves(muscle: osim.Muscle, length):
-    """Thelen tendon force per F0 = F_max cos a_o at full activation and at rest, rigid tendon."""
-    lo, ls, a0 = muscle.optimal_fiber_length, muscle.tendon_slack_length, muscle.pennation_angle
-    h = lo * np.sin(a0)
-    along = np.maximum(length - ls, 1e-9)
-    fiber = np.sqrt(h ** 2 + along ** 2) / lo
-    cos_a = along / (fiber * lo)
-    active = np.exp(-((fiber - 1) ** 2) / muscle.kshape_active)
-    kpe, e0 = muscle.kshape_passive, muscle.fmax_muscle_strain
-    passive = np.where(fiber > 1, (np.exp(kpe * (fiber - 1) / e0) - 1) / (np.exp(kpe) - 1), 0.0)
-    return active * cos_a / np.cos(a0), passive * cos_a / np.cos(a0)
-
-
 def affine_map(muscle: osim.Muscle):
-    """(L_opt, L0): MuJoCo's normalized length is 1 + (L - L_opt) / L0."""
+    """(L_opt, L0) of the rigid-tendon map, MuJoCo length 1 + (L - L_opt) / L0: the fit's start."""
     lo, a0 = muscle.optimal_fiber_length, muscle.pennation_angle
     return muscle.tendon_slack_length + lo * np.cos(a0), lo / np.cos(a0)
 
 
-def fit_force_curves(muscle: osim.Muscle):
-    """lmin, lmax, fpmax of MuJoCo's curves fitted to Thelen's (module doc), and the fit's RMS."""
+FIT_ACTIVATIONS = (0.0, 0.5, 1.0)
+
+
+def fit_muscle(muscle: osim.Muscle, reached: tuple[float, float]):
+    """MuJoCo muscle parameters fitted to OpenSim's compliant-tendon static force.
+
+    Fits (L_opt, L0, lmin, lmax, fpmax), with F0 = F_max cos(pennation), so that MuJoCo's
+    F0 (a FL(l) + FP(l)) matches the Thelen muscle's static tendon force (``osim.static_tendon_force``)
+    at activations 0, 0.5 and 1 over the musculotendon lengths ``reached`` (m) +- 5 %.
+    Returns (parameters, fit report with RMS errors per F0).
+    """
     import mujoco
     from scipy.optimize import least_squares
 
+    f0 = muscle.max_isometric_force * np.cos(muscle.pennation_angle)
+    lo, hi = reached
+    span = hi - lo
+    length = np.linspace(lo - 0.05 * span, hi + 0.05 * span, 40)
+    target = np.stack([osim.static_tendon_force(muscle, length, a) for a in FIT_ACTIVATIONS]) / f0
+    rng = np.array(NORMALIZED_RANGE)
+
+    def model(x):
+        l_opt, l0, lmin, lmax, fpmax = x
+        lr = l_opt + (rng - 1) * l0
+        prm = np.array([*rng, 1.0, 1.0, lmin, lmax, 1.0, fpmax, 1.4])
+        gain = np.array([-mujoco.mju_muscleGain(L, 0.0, lr, 0.0, prm) for L in length])
+        bias = np.array([-mujoco.mju_muscleBias(L, lr, 0.0, prm) for L in length])
+        return np.stack([a * gain + bias for a in FIT_ACTIVATIONS])
+
     l_opt, l0 = affine_map(muscle)
-    norm = np.linspace(0.5, 1.6, 45)
-    active_ref, passive_ref = thelen_curves(muscle, l_opt + (norm - 1) * l0)
-    lr = np.array([l_opt - 0.25 * l0, l_opt + 0.05 * l0])  # any pair on the map: range (0.75, 1.05)
-
-    def curves(x):
-        lmin, lmax, fpmax = x
-        prm = np.array([0.75, 1.05, 1.0, 1.0, lmin, lmax, 1.0, fpmax, 1.4])
-        length = l_opt + (norm - 1) * l0
-        act = np.array([-mujoco.mju_muscleGain(L, 0.0, lr, 0.0, prm) for L in length])
-        pas = np.array([-mujoco.mju_muscleBias(L, lr, 0.0, prm) for L in length])
-        return act, pas
-
-    def residual(x):
-        act, pas = curves(x)
-        return np.concatenate([act - active_ref, pas - passive_ref])
-
-    fit = least_squares(residual, [0.2, 1.9, 1.0], bounds=([0.0, 1.2, 0.01], [0.95, 3.0, 10.0]))
-    act, pas = curves(fit.x)
-    return fit.x, {"active_rms": float(np.sqrt(np.mean((act - active_ref) ** 2))),
-                   "passive_rms": float(np.sqrt(np.mean((pas - passive_ref) ** 2)))}
+    x0 = [l_opt, l0, 0.3, 1.7, 1.0]
+    fit = least_squares(lambda x: (model(x) - target).ravel(), x0,
+                        bounds=([l_opt - 0.5 * l0, 0.3 * l0, 0.0, 1.1, 0.01],
+                                [l_opt + 0.5 * l0, 5.0 * l0, 0.95, 3.0, 20.0]))
+    err = model(fit.x) - target
+    rms = {f"rms_a{a:g}": float(np.sqrt(np.mean(e ** 2))) for a, e in zip(FIT_ACTIVATIONS, err)}
+    return fit.x, {"fitted_length_range_m": [float(length[0]), float(length[-1])], **rms}
 
 
 def mujoco_path_lengths(m, coords: dict[str, np.ndarray]) -> np.ndarray:
@@ -360,11 +358,9 @@ def build_mjcf(model: osim.OsimModel, cfg: ConvertConfig, contact_stiffness: flo
             sites.setdefault(p.body, []).append((site, p.location))
             names.append(site)
         tendons.append((name, names))
-        (lmin, lmax, fpmax), curve_fit = fit_force_curves(mus)
-        l_opt, l0 = affine_map(mus)
         coords = crossed_coordinates(model, fitted)
         lengths = osim.path_length(model, fitted, pose_grid(model, coords, cfg.grid_points))
-        reached = 1 + (np.array([lengths.min(), lengths.max()]) - l_opt) / l0
+        (l_opt, l0, lmin, lmax, fpmax), curve_fit = fit_muscle(mus, (lengths.min(), lengths.max()))
         norm = np.array(NORMALIZED_RANGE)
         lr = l_opt + (norm - 1) * l0
         actuators.append(
@@ -373,8 +369,8 @@ def build_mjcf(model: osim.OsimModel, cfg: ConvertConfig, contact_stiffness: flo
             f'lengthrange="{_f(lr)}" range="{_f(norm)}" lmin="{lmin:.6g}" lmax="{lmax:.6g}" '
             f'vmax="{mus.max_contraction_velocity:.9g}" fpmax="{fpmax:.6g}" fvmax="{mus.flen:.9g}" '
             f'timeconst="{mus.activation_time_constant:.9g} {mus.deactivation_time_constant:.9g}"/>')
-        report["muscles"][name] = {**info, **curve_fit, "lmin": lmin, "lmax": lmax, "fpmax": fpmax,
-                                   "normalized_length_reached": reached.tolist()}
+        report["muscles"][name] = {**info, **curve_fit, "L_opt": l_opt, "L0": l0, "lmin": lmin,
+                                   "lmax": lmax, "fpmax": fpmax}
 
     children = {}
     for b in model.bodies:

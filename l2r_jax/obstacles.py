@@ -13,8 +13,6 @@ multipliers of max isometric force that the observation reports at indices 36 an
 
 from __future__ import annotations
 
-import jax
-import jax.numpy as jnp
 import numpy as np
 
 MAX_OBSTACLES_CAP = 20
@@ -63,6 +61,9 @@ def sample_course(key: jax.Array, difficulty: int, max_obstacles: int):
     Returns ``(obstacles (n, 3), strength (2,) left/right)`` with n = ``num_obstacles``.
     ``difficulty`` and ``max_obstacles`` are static.
     """
+    import jax  # here, so that the numpy half of this module needs no JAX
+    import jax.numpy as jnp
+
     key_near, key_far, key_strength = jax.random.split(key, 3)
     n_near = min(3, max_obstacles) if difficulty > 0 else 0
     n_far = num_obstacles(difficulty, max_obstacles) - n_near

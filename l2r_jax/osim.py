@@ -423,3 +423,49 @@ def path_length(model: OsimModel, muscle: Muscle, q: dict[str, np.ndarray]) -> n
         length = length + np.where(on, seg, 0.0)
         last = np.where(on[..., None], pt, last)
     return length
+
+
+def thelen_curves(muscle: Muscle, fiber: np.ndarray):
+    """Thelen 2003 active and passive force-length multipliers at normalized fiber length."""
+    active = np.exp(-((fiber - 1.0) ** 2) / muscle.kshape_active)
+    kpe, e0 = muscle.kshape_passive, muscle.fmax_muscle_strain
+    passive = np.where(fiber > 1.0, (np.exp(kpe * (fiber - 1.0) / e0) - 1.0) / (np.exp(kpe) - 1.0), 0.0)
+    return active, passive
+
+
+def thelen_tendon_force(muscle: Muscle, strain: np.ndarray) -> np.ndarray:
+    """Thelen 2003 tendon force per max isometric force: exponential toe, then linear."""
+    e0 = muscle.fmax_tendon_strain
+    e_toe, f_toe, k_toe, k_lin = 0.609 * e0, 1.0 / 3.0, 3.0, 1.712 / e0
+    toe = f_toe / (np.exp(k_toe) - 1.0) * (np.exp(k_toe * np.clip(strain, 0, e_toe) / e_toe) - 1.0)
+    return np.where(strain > e_toe, k_lin * (strain - e_toe) + f_toe, np.where(strain > 0, toe, 0.0))
+
+
+def static_tendon_force(muscle: Muscle, length: np.ndarray, activation: float, compliant: bool = True):
+    """Tendon force (N) of the muscle held at musculotendon length ``length`` (m), at rest.
+
+    Compliant: the fiber length where tendon and fiber forces balance (bisection), OpenSim's
+    static equilibrium. Rigid: the tendon stays at its slack length.
+    """
+    lo, ls, a0 = muscle.optimal_fiber_length, muscle.tendon_slack_length, muscle.pennation_angle
+    h = lo * np.sin(a0)
+    length = np.asarray(length, dtype=float)
+
+    def fiber_force_along(l_f):  # fiber force projected on the tendon, N
+        cos_a = np.sqrt(np.maximum(l_f ** 2 - h ** 2, 0.0)) / l_f
+        active, passive = thelen_curves(muscle, l_f / lo)
+        return muscle.max_isometric_force * (activation * active + passive) * cos_a
+
+    if not compliant:
+        l_f = np.sqrt(h ** 2 + np.maximum(length - ls, 0.0) ** 2)
+        return fiber_force_along(np.maximum(l_f, h + 1e-9))
+    low = np.full_like(length, h + 1e-9)
+    high = np.sqrt(h ** 2 + np.maximum(length - ls, 0.0) ** 2) + 1e-9  # tendon at slack: most fiber
+    for _ in range(60):
+        mid = 0.5 * (low + high)
+        along = np.sqrt(np.maximum(mid ** 2 - h ** 2, 0.0))
+        tendon = muscle.max_isometric_force * thelen_tendon_force(muscle, (length - along - ls) / ls)
+        fiber = fiber_force_along(mid)
+        low, high = np.where(tendon > fiber, mid, low), np.where(tendon > fiber, high, mid)
+    along = np.sqrt(np.maximum((0.5 * (low + high)) ** 2 - h ** 2, 0.0))
+    return muscle.max_isometric_force * thelen_tendon_force(muscle, (length - along - ls) / ls)

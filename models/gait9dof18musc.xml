@@ -7,7 +7,7 @@
   http://creativecommons.org/licenses/by/3.0/ . This conversion is a derivative work under the
   same licence. Approximations (see l2r_jax/convert.py): rigid tendons; fixed path points in
   place of conditional and moving ones; quartic knee translation (max error 0.380 mm);
-  foot contact stiffness 523.078 1/s^2 (direct solref).
+  foot contact stiffness 529.912 1/s^2 (direct solref).
   timestep 0.00125 s, Euler, Newton solver, 8 iterations.
 -->
 <mujoco model="gait9dof18musc">
@@ -158,10 +158,10 @@
     </body>
   </worldbody>
   <contact>
-    <pair name="ground-r_heel" geom1="ground" geom2="r_heel" condim="3" friction="0.8 0.8 0.005 0.0001 0.0001" solref="-523.078362 -45.7418129"/>
-    <pair name="ground-r_toe" geom1="ground" geom2="r_toe" condim="3" friction="0.8 0.8 0.005 0.0001 0.0001" solref="-523.078362 -45.7418129"/>
-    <pair name="ground-l_heel" geom1="ground" geom2="l_heel" condim="3" friction="0.8 0.8 0.005 0.0001 0.0001" solref="-523.078362 -45.7418129"/>
-    <pair name="ground-l_toe" geom1="ground" geom2="l_toe" condim="3" friction="0.8 0.8 0.005 0.0001 0.0001" solref="-523.078362 -45.7418129"/>
+    <pair name="ground-r_heel" geom1="ground" geom2="r_heel" condim="3" friction="0.8 0.8 0.005 0.0001 0.0001" solref="-529.912066 -46.039638"/>
+    <pair name="ground-r_toe" geom1="ground" geom2="r_toe" condim="3" friction="0.8 0.8 0.005 0.0001 0.0001" solref="-529.912066 -46.039638"/>
+    <pair name="ground-l_heel" geom1="ground" geom2="l_heel" condim="3" friction="0.8 0.8 0.005 0.0001 0.0001" solref="-529.912066 -46.039638"/>
+    <pair name="ground-l_toe" geom1="ground" geom2="l_toe" condim="3" friction="0.8 0.8 0.005 0.0001 0.0001" solref="-529.912066 -46.039638"/>
   </contact>
   <equality>
     <joint name="knee_angle_r_tx" joint1="knee_angle_r_tx" joint2="knee_angle_r" polycoef="0 -0.00763773959 0.00708555964 0.00759345291 0.00124373666" solref="0.0025 1" solimp="0.9999 0.9999 0.001"/>
@@ -190,24 +190,24 @@
     <spatial name="tib_ant_l"><site site="tib_ant_l-P1"/><site site="tib_ant_l-P2"/><site site="tib_ant_l-P3"/></spatial>
   </tendon>
   <actuator>
-    <muscle name="hamstrings_r" tendon="hamstrings_r" ctrlrange="0.01 1" force="3965.57522" lengthrange="0.379931854 0.458509316" range="0.5 1.6" lmin="0.00525489" lmax="2.10069" vmax="15" fpmax="1.28521" fvmax="1.4" timeconst="0.01 0.04"/>
-    <muscle name="bifemsh_r" tendon="bifemsh_r" ctrlrange="0.01 1" force="512.826835" lengthrange="0.158505713 0.289955319" range="0.5 1.6" lmin="0.075114" lmax="2.11229" vmax="15" fpmax="1.47234" fvmax="1.4" timeconst="0.01 0.04"/>
-    <muscle name="glut_max_r" tendon="glut_max_r" ctrlrange="0.01 1" force="3337.58361" lengthrange="0.1265 0.2992" range="0.5 1.6" lmin="8.46734e-11" lmax="2.09259" vmax="15" fpmax="1.17256" fvmax="1.4" timeconst="0.01 0.04"/>
-    <muscle name="iliopsoas_r" tendon="iliopsoas_r" ctrlrange="0.01 1" force="2671.09389" lengthrange="0.186786451 0.31675126" range="0.5 1.6" lmin="2.12423e-08" lmax="2.09486" vmax="15" fpmax="1.2027" fvmax="1.4" timeconst="0.01 0.04"/>
-    <muscle name="rect_fem_r" tendon="rect_fem_r" ctrlrange="0.01 1" force="2183.40075" lengthrange="0.383565643 0.467484982" range="0.5 1.6" lmin="3.54371e-32" lmax="2.08624" vmax="15" fpmax="0.188435" fvmax="1.4" timeconst="0.01 0.04"/>
-    <muscle name="vasti_r" tendon="vasti_r" ctrlrange="0.01 1" force="9580.80264" lengthrange="0.151296393 0.260345841" range="0.5 1.6" lmin="6.72006e-30" lmax="2.08567" vmax="15" fpmax="0.030349" fvmax="1.4" timeconst="0.01 0.04"/>
-    <muscle name="gastroc_r" tendon="gastroc_r" ctrlrange="0.01 1" force="4485.61801" lengthrange="0.406106403 0.46476971" range="0.5 1.6" lmin="0.0201051" lmax="2.10307" vmax="15" fpmax="1.32096" fvmax="1.4" timeconst="0.01 0.04"/>
-    <muscle name="soleus_r" tendon="soleus_r" ctrlrange="0.01 1" force="7182.48625" lengthrange="0.259603229 0.31300672" range="0.5 1.6" lmin="0.0970025" lmax="2.11608" vmax="15" fpmax="1.54165" fvmax="1.4" timeconst="0.01 0.04"/>
-    <muscle name="tib_ant_r" tendon="tib_ant_r" ctrlrange="0.01 1" force="2108.76303" lengthrange="0.271611365 0.346697089" range="0.5 1.6" lmin="7.10503e-10" lmax="2.09347" vmax="15" fpmax="1.18416" fvmax="1.4" timeconst="0.01 0.04"/>
-    <muscle name="hamstrings_l" tendon="hamstrings_l" ctrlrange="0.01 1" force="3965.57522" lengthrange="0.379931854 0.458509316" range="0.5 1.6" lmin="0.00525489" lmax="2.10069" vmax="15" fpmax="1.28521" fvmax="1.4" timeconst="0.01 0.04"/>
-    <muscle name="bifemsh_l" tendon="bifemsh_l" ctrlrange="0.01 1" force="512.826835" lengthrange="0.158505713 0.289955319" range="0.5 1.6" lmin="0.075114" lmax="2.11229" vmax="15" fpmax="1.47234" fvmax="1.4" timeconst="0.01 0.04"/>
-    <muscle name="glut_max_l" tendon="glut_max_l" ctrlrange="0.01 1" force="3337.58361" lengthrange="0.1265 0.2992" range="0.5 1.6" lmin="8.46734e-11" lmax="2.09259" vmax="15" fpmax="1.17256" fvmax="1.4" timeconst="0.01 0.04"/>
-    <muscle name="iliopsoas_l" tendon="iliopsoas_l" ctrlrange="0.01 1" force="2671.09389" lengthrange="0.186786451 0.31675126" range="0.5 1.6" lmin="2.12423e-08" lmax="2.09486" vmax="15" fpmax="1.2027" fvmax="1.4" timeconst="0.01 0.04"/>
-    <muscle name="rect_fem_l" tendon="rect_fem_l" ctrlrange="0.01 1" force="2183.40075" lengthrange="0.383565643 0.467484982" range="0.5 1.6" lmin="3.54371e-32" lmax="2.08624" vmax="15" fpmax="0.188435" fvmax="1.4" timeconst="0.01 0.04"/>
-    <muscle name="vasti_l" tendon="vasti_l" ctrlrange="0.01 1" force="9580.80264" lengthrange="0.151296393 0.260345841" range="0.5 1.6" lmin="6.72006e-30" lmax="2.08567" vmax="15" fpmax="0.030349" fvmax="1.4" timeconst="0.01 0.04"/>
-    <muscle name="gastroc_l" tendon="gastroc_l" ctrlrange="0.01 1" force="4485.61801" lengthrange="0.406106403 0.46476971" range="0.5 1.6" lmin="0.0201051" lmax="2.10307" vmax="15" fpmax="1.32096" fvmax="1.4" timeconst="0.01 0.04"/>
-    <muscle name="soleus_l" tendon="soleus_l" ctrlrange="0.01 1" force="7182.48625" lengthrange="0.259603229 0.31300672" range="0.5 1.6" lmin="0.0970025" lmax="2.11608" vmax="15" fpmax="1.54165" fvmax="1.4" timeconst="0.01 0.04"/>
-    <muscle name="tib_ant_l" tendon="tib_ant_l" ctrlrange="0.01 1" force="2108.76303" lengthrange="0.271611365 0.346697089" range="0.5 1.6" lmin="7.10503e-10" lmax="2.09347" vmax="15" fpmax="1.18416" fvmax="1.4" timeconst="0.01 0.04"/>
+    <muscle name="hamstrings_r" tendon="hamstrings_r" ctrlrange="0.01 1" force="3965.57522" lengthrange="0.390150386 0.524824539" range="0.5 1.6" lmin="2.85665e-06" lmax="1.29273" vmax="15" fpmax="1.28398" fvmax="1.4" timeconst="0.01 0.04"/>
+    <muscle name="bifemsh_r" tendon="bifemsh_r" ctrlrange="0.01 1" force="512.826835" lengthrange="0.154101059 0.316772835" range="0.5 1.6" lmin="0.217766" lmax="1.68142" vmax="15" fpmax="0.558993" fvmax="1.4" timeconst="0.01 0.04"/>
+    <muscle name="glut_max_r" tendon="glut_max_r" ctrlrange="0.01 1" force="3337.58361" lengthrange="0.113057244 0.323747463" range="0.5 1.6" lmin="0.158043" lmax="1.80471" vmax="15" fpmax="0.602507" fvmax="1.4" timeconst="0.01 0.04"/>
+    <muscle name="iliopsoas_r" tendon="iliopsoas_r" ctrlrange="0.01 1" force="2671.09389" lengthrange="0.16597587 0.367887282" range="0.5 1.6" lmin="0.237376" lmax="1.41777" vmax="15" fpmax="0.428926" fvmax="1.4" timeconst="0.01 0.04"/>
+    <muscle name="rect_fem_r" tendon="rect_fem_r" ctrlrange="0.01 1" force="2183.40075" lengthrange="0.390968195 0.541879778" range="0.5 1.6" lmin="0.000363011" lmax="1.23688" vmax="15" fpmax="0.349177" fvmax="1.4" timeconst="0.01 0.04"/>
+    <muscle name="vasti_r" tendon="vasti_r" ctrlrange="0.01 1" force="9580.80264" lengthrange="0.1207789 0.285955307" range="0.5 1.6" lmin="0.645389" lmax="1.8431" vmax="15" fpmax="0.0824648" fvmax="1.4" timeconst="0.01 0.04"/>
+    <muscle name="gastroc_r" tendon="gastroc_r" ctrlrange="0.01 1" force="4485.61801" lengthrange="0.412241463 0.516070946" range="0.5 1.6" lmin="0.335287" lmax="1.29461" vmax="15" fpmax="0.746445" fvmax="1.4" timeconst="0.01 0.04"/>
+    <muscle name="soleus_r" tendon="soleus_r" ctrlrange="0.01 1" force="7182.48625" lengthrange="0.276232575 0.346454996" range="0.5 1.6" lmin="2.04613e-11" lmax="1.1" vmax="15" fpmax="2.82286" fvmax="1.4" timeconst="0.01 0.04"/>
+    <muscle name="tib_ant_r" tendon="tib_ant_r" ctrlrange="0.01 1" force="2108.76303" lengthrange="0.27237625 0.373328803" range="0.5 1.6" lmin="0.14721" lmax="1.52832" vmax="15" fpmax="0.531285" fvmax="1.4" timeconst="0.01 0.04"/>
+    <muscle name="hamstrings_l" tendon="hamstrings_l" ctrlrange="0.01 1" force="3965.57522" lengthrange="0.390150386 0.524824539" range="0.5 1.6" lmin="2.85665e-06" lmax="1.29273" vmax="15" fpmax="1.28398" fvmax="1.4" timeconst="0.01 0.04"/>
+    <muscle name="bifemsh_l" tendon="bifemsh_l" ctrlrange="0.01 1" force="512.826835" lengthrange="0.154101059 0.316772835" range="0.5 1.6" lmin="0.217766" lmax="1.68142" vmax="15" fpmax="0.558993" fvmax="1.4" timeconst="0.01 0.04"/>
+    <muscle name="glut_max_l" tendon="glut_max_l" ctrlrange="0.01 1" force="3337.58361" lengthrange="0.113057244 0.323747463" range="0.5 1.6" lmin="0.158043" lmax="1.80471" vmax="15" fpmax="0.602507" fvmax="1.4" timeconst="0.01 0.04"/>
+    <muscle name="iliopsoas_l" tendon="iliopsoas_l" ctrlrange="0.01 1" force="2671.09389" lengthrange="0.16597587 0.367887282" range="0.5 1.6" lmin="0.237376" lmax="1.41777" vmax="15" fpmax="0.428926" fvmax="1.4" timeconst="0.01 0.04"/>
+    <muscle name="rect_fem_l" tendon="rect_fem_l" ctrlrange="0.01 1" force="2183.40075" lengthrange="0.390968195 0.541879778" range="0.5 1.6" lmin="0.000363011" lmax="1.23688" vmax="15" fpmax="0.349177" fvmax="1.4" timeconst="0.01 0.04"/>
+    <muscle name="vasti_l" tendon="vasti_l" ctrlrange="0.01 1" force="9580.80264" lengthrange="0.1207789 0.285955307" range="0.5 1.6" lmin="0.645389" lmax="1.8431" vmax="15" fpmax="0.0824648" fvmax="1.4" timeconst="0.01 0.04"/>
+    <muscle name="gastroc_l" tendon="gastroc_l" ctrlrange="0.01 1" force="4485.61801" lengthrange="0.412241463 0.516070946" range="0.5 1.6" lmin="0.335287" lmax="1.29461" vmax="15" fpmax="0.746445" fvmax="1.4" timeconst="0.01 0.04"/>
+    <muscle name="soleus_l" tendon="soleus_l" ctrlrange="0.01 1" force="7182.48625" lengthrange="0.276232575 0.346454996" range="0.5 1.6" lmin="2.04613e-11" lmax="1.1" vmax="15" fpmax="2.82286" fvmax="1.4" timeconst="0.01 0.04"/>
+    <muscle name="tib_ant_l" tendon="tib_ant_l" ctrlrange="0.01 1" force="2108.76303" lengthrange="0.27237625 0.373328803" range="0.5 1.6" lmin="0.14721" lmax="1.52832" vmax="15" fpmax="0.531285" fvmax="1.4" timeconst="0.01 0.04"/>
   </actuator>
   <keyframe>
     <key name="default" qpos="0 0.91 -0.05 0 -0.00438335709 -0.395757787 0 0 0 -0.00438335709 -0.395757787 0 0" act="0.05 0.05 0.05 0.05 0.05 0.05 0.05 0.05 0.05 0.05 0.05 0.05 0.05 0.05 0.05 0.05 0.05 0.05"/>

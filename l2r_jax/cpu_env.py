@@ -1,0 +1,121 @@
+"""The graded 2017 ``RunEnv`` on plain C MuJoCo, numpy only (no JAX): one env, one thread.
+
+    env = CpuRunEnv(difficulty=2, max_obstacles=10)
+    obs = env.reset(seed=3)                     # (41,) float64: the graded course of seed 3
+    obs, reward, done, info = env.step(np.full(18, 0.5))
+
+The same MJCF, physics step (``model.control_step``), observation and reward (``l2r_jax.task``) as
+the MJX ``RunEnv``; a test checks the two agree. Without ``seed`` or ``obstacles``, ``reset`` draws a
+seed; courses follow ``obstacles_2017``, the grader's numpy draw.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import mujoco
+import numpy as np
+
+from l2r_jax import model as mdl
+from l2r_jax.obstacles import num_obstacles, obstacles_2017
+from l2r_jax.task import (CONTROL_DT, FALL_HEIGHT, LEFT_PSOAS, LEFT_PSOAS_2017, RIGHT_PSOAS, EnvConfig,
+                          observation, reward)
+
+
+class CpuRunEnv:
+    """``CpuRunEnv(difficulty=0, max_obstacles=3, quirks_2017=True, max_episode_steps=1000)``."""
+
+    def __init__(self, config: EnvConfig | None = None, **overrides):
+        self.config = config = dataclasses.replace(config or EnvConfig(), **overrides)
+        self.n_slots = num_obstacles(config.difficulty, config.max_obstacles)
+        self.model = m = mdl.build(self.n_slots, config.model_path or mdl.MODEL_PATH)
+        if config.solver_iterations is not None:
+            m.opt.iterations = config.solver_iterations
+        if config.ls_iterations is not None:
+            m.opt.ls_iterations = config.ls_iterations
+        self.data = mujoco.MjData(m)
+        self.layout = mdl.layout(m)
+        self.n_substeps = round(CONTROL_DT / m.opt.timestep)
+        self._force0 = m.actuator_gainprm[:, 2].copy()
+        self._left_psoas = LEFT_PSOAS_2017 if config.quirks_2017 else LEFT_PSOAS
+        self.obstacles = np.zeros((self.n_slots, 3))
+        self.active = np.zeros(self.n_slots, bool)
+        self.strength = np.ones(2)
+        self.steps = 0
+        self._obs = None
+
+    def reset(self, seed: int | None = None, obstacles=None, strength=None) -> np.ndarray:
+        """Default pose at rest; the course of ``seed`` (graded draw) or the given one."""
+        if obstacles is None:
+            if seed is None:
+                seed = int(np.random.default_rng().integers(2 ** 31))
+            obstacles, drawn_strength = obstacles_2017(seed, self.config.difficulty, self.config.max_obstacles)
+            strength = drawn_strength if strength is None else strength
+        obstacles = np.asarray(obstacles, dtype=float).reshape(-1, 3)
+        if len(obstacles) > self.n_slots:
+            raise ValueError(f"{len(obstacles)} obstacles given but this env has {self.n_slots} slots")
+        k = len(obstacles)
+        self.obstacles = np.concatenate([obstacles[np.argsort(obstacles[:, 0], kind="stable")],
+                                         np.tile(mdl.PARKED_OBSTACLE, (self.n_slots - k, 1))])
+        self.active = np.arange(self.n_slots) < k
+        self.strength = np.ones(2) if strength is None else np.asarray(strength, dtype=float).reshape(2)
+        self._apply_course()
+        m, d = self.model, self.data
+        mujoco.mj_resetDataKeyframe(m, d, 0)
+        d.mocap_pos[self.layout.obstacle_mocap] = np.c_[self.obstacles[:, :2], np.zeros(self.n_slots)]
+        mujoco.mj_forward(m, d)
+        self.steps = 0
+        self._obs = self._observe()
+        return self._obs.copy()
+
+    def _apply_course(self):
+        m = self.model
+        scale = np.ones(m.nu)
+        if self.config.difficulty >= 2:
+            scale[RIGHT_PSOAS], scale[self._left_psoas] = self.strength[1], self.strength[0]
+        m.actuator_gainprm[:, 2] = m.actuator_biasprm[:, 2] = self._force0 * scale
+        if self.n_slots and not self.config.quirks_2017:
+            m.geom_size[self.layout.obstacle_geoms, 0] = np.where(self.active, self.obstacles[:, 2], 1e-6)
+
+    def _observe(self) -> np.ndarray:
+        m, d, lay = self.model, self.data, self.layout
+        b = lay.human_bodies
+        com = d.subtree_com[lay.human_root]
+        com_vel = mdl.com_velocity(np, d.cvel[b], d.xipos[b], com, m.body_mass[b])
+        return observation(np, d.qpos, d.qvel, d.xpos, com, com_vel, self.obstacles, self.active,
+                           self.strength, lay)
+
+    def ligament_torques(self) -> np.ndarray:
+        """(6,) N m, hip, knee, ankle right then left."""
+        lay = self.layout
+        return mdl.ligament_torques(np, self.data.qpos[lay.qpos[3:]], self.data.qvel[lay.qvel[3:]],
+                                    lay.ligament_params)
+
+    def coordinates(self) -> dict[str, float]:
+        """The 9 independent coordinates by name (rad, m)."""
+        return {n: float(self.data.qpos[i]) for n, i in zip(mdl.PELVIS + mdl.LEG_JOINTS, self.layout.qpos)}
+
+    def step(self, action):
+        """One 10 ms control step: (obs, reward, done, info)."""
+        if self._obs is None:
+            raise RuntimeError("call reset() before step()")
+        action = np.asarray(action, dtype=float)
+        if action.shape != (self.model.nu,):
+            raise ValueError(f"action must have shape ({self.model.nu},), got {action.shape}")
+        bad = ~np.isfinite(action)
+        action = np.clip(np.where(bad, 0.0, action), 0.0, 1.0)
+        d, lay = self.data, self.layout
+        x_before = d.qpos[lay.qpos[1]]
+        mdl.control_step(self.model, d, lay, action, self.n_substeps)
+        self.steps += 1
+        finite = bool(np.isfinite(d.qpos).all() and np.isfinite(d.qvel).all() and np.isfinite(d.act).all())
+        if finite:
+            self._obs = self._observe()
+            rew = float(reward(np, d.qpos[lay.qpos[1]] - x_before, self.ligament_torques())[0])
+        else:
+            rew = 0.0
+        fell = self._obs[2] < FALL_HEIGHT
+        timeout = self.steps >= self.config.max_episode_steps
+        info = {"steps": self.steps, "truncation": bool(timeout and not fell and finite),
+                "nonfinite_actions": int(bad.sum()), "nonfinite_sim": not finite}
+        return self._obs.copy(), rew, bool(fell or timeout or not finite), info

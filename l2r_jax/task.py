@@ -1,0 +1,79 @@
+"""The task of the graded 2017 environment, free of JAX: settings, observation, reward.
+
+One definition shared by the MJX environment (``l2r_jax.env``), the plain-MuJoCo environment
+(``l2r_jax.cpu_env``) and the OpenSim reference (``l2r_jax.reference``). Functions over arrays
+take ``xp`` (``numpy`` or ``jax.numpy``).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from pathlib import Path
+
+CONTROL_DT = 0.01  # s, as graded
+FALL_HEIGHT = 0.65  # m, pelvis y below which the episode ends
+LIGAMENT_PENALTY = 1e-7
+NO_OBSTACLE = (100.0, 0.0, 0.0)  # observation when no obstacle is ahead
+OBS_SIZE = 41
+# Muscles scaled by the (left, right) strengths: iliopsoas_r is 3; the 2017 grader scaled
+# muscle 11 (glut_max_l) instead of iliopsoas_l (12).
+RIGHT_PSOAS, LEFT_PSOAS_2017, LEFT_PSOAS = 3, 11, 12
+
+
+@dataclasses.dataclass(frozen=True)
+class EnvConfig:
+    """Settings of ``RunEnv``; defaults are the graded environment's round 1."""
+
+    difficulty: int = 0  # 0: flat; 1: 3 obstacles; 2: obstacles and random psoas strength
+    max_obstacles: int = 3  # round 2 of the challenge used 10 (at difficulty 2)
+    quirks_2017: bool = True  # reproduce the graded environment's two quirks (README)
+    max_episode_steps: int = 1000
+    auto_reset: bool = True
+    solver_iterations: int | None = None  # override the MJCF's constraint solver iterations
+    ls_iterations: int | None = None  # override the MJCF's line-search iterations
+    model_path: str | None = None  # MJCF; default: models/gait9dof18musc.xml
+
+    def __post_init__(self):
+        if self.difficulty not in (0, 1, 2):
+            raise ValueError(f"difficulty must be 0, 1 or 2, got {self.difficulty!r}")
+        if not isinstance(self.max_obstacles, int) or not 0 <= self.max_obstacles <= 20:
+            raise ValueError(f"max_obstacles must be an int in [0, 20], got {self.max_obstacles!r}")
+        if not isinstance(self.max_episode_steps, int) or self.max_episode_steps < 1:
+            raise ValueError(f"max_episode_steps must be a positive int, got {self.max_episode_steps!r}")
+        for name in ("solver_iterations", "ls_iterations"):
+            v = getattr(self, name)
+            if v is not None and (not isinstance(v, int) or v < 1):
+                raise ValueError(f"{name} must be a positive int or None, got {v!r}")
+        if self.model_path is not None and not Path(self.model_path).is_file():
+            raise ValueError(f"model_path {self.model_path!r} is not a file")
+
+
+def observation(xp, qpos, qvel, xpos, com, com_vel, course_obstacles, course_active, strength, layout):
+    """The 41-value observation (spec table), from MuJoCo arrays of one env.
+
+    qpos, qvel: generalized coordinates; xpos: (nbody, 3) body origins (m); com, com_vel:
+    (3,) centre of mass (m) and its velocity (m/s); course_*: the episode's obstacles;
+    strength: (2,) left, right. ``xp`` is numpy or jax.numpy.
+    """
+    q = qpos[layout.qpos]  # pelvis tilt (rad), x, y (m), six joint angles (rad)
+    qd = qvel[layout.qvel]
+    bodies = xpos[layout.observed_bodies, :2].reshape(-1)  # (14,) head .. talus_r (x, y)
+    pelvis_x = q[1]
+    x, y, r = course_obstacles[:, 0], course_obstacles[:, 1], course_obstacles[:, 2]
+    ahead = course_active & (x + r >= pelvis_x)
+    if course_obstacles.shape[0]:
+        first = xp.argmax(ahead)  # obstacles are x-sorted: the first one ahead
+        nxt = xp.where(xp.any(ahead), xp.stack([x[first] - pelvis_x, y[first], r[first]]),
+                       xp.asarray(NO_OBSTACLE, dtype=qpos.dtype))
+    else:
+        nxt = xp.asarray(NO_OBSTACLE, dtype=qpos.dtype)
+    return xp.concatenate([
+        q[:3], qd[:3], q[3:], qd[3:], com[:2], com_vel[:2], bodies,
+        xp.asarray(strength, dtype=qpos.dtype), nxt,
+    ]).astype(qpos.dtype)
+
+
+def reward(xp, progress, ligament_torques):
+    """(reward, ligament penalty): pelvis progress (m) - 1e-7 sqrt(sum of squared ligament torques (N m))."""
+    penalty = LIGAMENT_PENALTY * xp.sqrt(xp.sum(ligament_torques ** 2))
+    return progress - penalty, penalty

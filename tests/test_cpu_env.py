@@ -1,0 +1,63 @@
+"""CpuRunEnv: the same task on plain C MuJoCo, without JAX."""
+
+import subprocess
+import sys
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from l2r_jax.cpu_env import CpuRunEnv
+from l2r_jax.obstacles import obstacles_2017
+
+
+def test_imports_no_jax():
+    code = "import sys, l2r_jax.cpu_env; assert 'jax' not in sys.modules, 'jax imported'"
+    subprocess.run([sys.executable, "-c", code], check=True, cwd=Path(__file__).parent.parent)
+
+
+def test_follows_the_mjx_env_on_a_graded_course(round2):
+    obstacles, strength = obstacles_2017(3, 2, 10)
+    cpu = CpuRunEnv(difficulty=2, max_obstacles=10)
+    obs_cpu = [cpu.reset(seed=3)]
+    actions = np.random.default_rng(0).uniform(0, 1, (20, 18)).astype(np.float32)
+    rewards_cpu = []
+    for a in actions:
+        obs, r, done, _ = cpu.step(a)
+        obs_cpu.append(obs)
+        rewards_cpu.append(r)
+        assert not done
+    state = jax.jit(round2.env.reset)(jax.random.PRNGKey(0), obstacles, strength)
+    _, traj = round2.rollout(state, jnp.asarray(actions))
+    np.testing.assert_allclose(obs_cpu[0], state.obs, atol=1e-5)
+    # float64 here, float32 in MJX: positions agree to 2 mm / 2 mrad, velocities to 0.2 (rad or m)/s.
+    velocity = np.zeros(41, bool)
+    velocity[[3, 4, 5, *range(12, 18), 20, 21]] = True
+    cpu, mjx = np.array(obs_cpu[1:11]), np.asarray(traj.obs[:10])
+    np.testing.assert_allclose(cpu[:, ~velocity], mjx[:, ~velocity], atol=2e-3)
+    np.testing.assert_allclose(cpu[:, velocity], mjx[:, velocity], atol=0.2)
+    np.testing.assert_allclose(rewards_cpu[:10], traj.reward[:10], atol=1e-4)
+
+
+def test_strength_and_radius_follow_the_course():
+    env = CpuRunEnv(difficulty=2, max_obstacles=3, quirks_2017=False)
+    force0 = env.model.actuator_gainprm[:, 2].copy()
+    env.reset(obstacles=[[2.0, 0.0, 0.03]], strength=[0.6, 0.8])
+    ratio = env.model.actuator_gainprm[:, 2] / force0
+    assert ratio[12] == pytest.approx(0.6) and ratio[3] == pytest.approx(0.8) and ratio[11] == 1
+    assert env.model.geom_size[env.layout.obstacle_geoms[0], 0] == pytest.approx(0.03)
+    env.reset(obstacles=[[2.0, 0.0, 0.03]], strength=[1.0, 1.0])  # a new course restores the forces
+    np.testing.assert_allclose(env.model.actuator_gainprm[:, 2], force0)
+
+
+def test_bad_use_fails_clearly():
+    env = CpuRunEnv()
+    with pytest.raises(RuntimeError, match="reset"):
+        env.step(np.zeros(18))
+    env.reset(seed=0)
+    with pytest.raises(ValueError, match="shape"):
+        env.step(np.zeros(17))
+    _, _, _, info = env.step(np.full(18, np.nan))
+    assert info["nonfinite_actions"] == 18
