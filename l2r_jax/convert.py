@@ -42,9 +42,9 @@ Muscles (rigid-tendon Thelen 2003 mapped onto MuJoCo's muscle model)
     Conditional path points (active only inside a coordinate range) and moving path points
     (the quadriceps insertion moves along splines of the knee angle) cannot be expressed by
     MuJoCo sites. For each muscle the converter tries every keep/drop choice of conditional
-    points, replaces each moving point by a fixed point fitted by least squares to the
-    original moment arms and lengths, and keeps the choice with the smallest moment-arm
-    error. The errors are measured on the generated MJCF in MuJoCo and reported.
+    points, moves kept conditional points and moving points to fixed locations fitted by least
+    squares to the original moment arms and lengths, and keeps the choice with the smallest
+    moment-arm error. The errors are measured on the generated MJCF in MuJoCo and reported.
 
 Ligaments
     The six CoordinateLimitForces are stored as ``custom/numeric`` entries
@@ -115,10 +115,12 @@ def crossed_coordinates(model: osim.OsimModel, muscle: osim.Muscle) -> list[str]
 
 
 def pose_grid(model: osim.OsimModel, coords: list[str], n: int) -> dict[str, np.ndarray]:
-    """Regular grid over the joint ranges, 1e-4 rad inside their ends: a range end can coincide
-    with a conditional point's switch, where a finite-difference moment arm is meaningless."""
+    """Regular grid over the joint ranges, slightly (and asymmetrically) inside their ends. The
+    odd offsets keep grid points, the midpoint too, off round angles such as the conditional
+    points' switches (range ends; 45 deg, the middle of the hip's range), where a
+    finite-difference moment arm would straddle the switch and mean nothing."""
     ranges = joint_ranges(model)
-    axes = np.meshgrid(*(np.linspace(lo + 1e-4, hi - 1e-4, n) for lo, hi in (ranges[c] for c in coords)),
+    axes = np.meshgrid(*(np.linspace(lo + 1.23e-3, hi - 2.71e-3, n) for lo, hi in (ranges[c] for c in coords)),
                        indexing="ij")
     return {c: a.ravel() for c, a in zip(coords, axes)}
 
@@ -134,7 +136,12 @@ def moment_arms(model, muscle, q, coords, h=1e-6):
 
 
 def fit_path(model: osim.OsimModel, muscle: osim.Muscle, n: int):
-    """Fixed-point path that best reproduces the muscle's moment arms; see the module doc."""
+    """Fixed-point path that best reproduces the muscle's moment arms; see the module doc.
+
+    Every keep/drop choice of the conditional points is tried; kept conditional points and
+    moving points are moved to the fixed locations (in their bodies' x-y planes) that best fit
+    the original moment arms and lengths; the choice with the smallest summed RMS error wins.
+    """
     from scipy.optimize import least_squares
 
     coords = crossed_coordinates(model, muscle)
@@ -146,18 +153,20 @@ def fit_path(model: osim.OsimModel, muscle: osim.Muscle, n: int):
     best = None
     for keep in itertools.product((True, False), repeat=len(conditional)):
         dropped = {i for i, k in zip(conditional, keep) if not k}
-        points = [dataclasses.replace(p, condition=None) for i, p in enumerate(muscle.path) if i not in dropped]
-        moving = [i for i, p in enumerate(points) if p.moving is not None]
+        kept = [i for i in range(len(muscle.path)) if i not in dropped]
+        points = [dataclasses.replace(muscle.path[i], condition=None) for i in kept]
+        # Moving points and kept conditional points become fixed points at fitted locations.
+        free = [j for j, i in enumerate(kept) if muscle.path[i].moving is not None or i in conditional]
 
-        def candidate(x, points=points, moving=moving):
+        def candidate(x, points=points, free=free):
             pts = list(points)
-            for j, i in enumerate(moving):
+            for j, i in enumerate(free):
                 loc = np.array([x[2 * j], x[2 * j + 1], pts[i].location[2]])
                 pts[i] = dataclasses.replace(pts[i], moving=None, location=loc)
             return dataclasses.replace(muscle, path=tuple(pts))
 
-        x = np.concatenate([points[i].location[:2] for i in moving]) if moving else np.zeros(0)
-        if moving:
+        x = np.concatenate([points[i].location[:2] for i in free]) if free else np.zeros(0)
+        if free:
             def residual(x):
                 c = candidate(x)
                 arm_err = (moment_arms(model, c, q, coords) - arm_ref) / peak
