@@ -13,7 +13,12 @@ multipliers of max isometric force that the observation reports at indices 36 an
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import numpy as np
+
+if TYPE_CHECKING:
+    import jax
 
 MAX_OBSTACLES_CAP = 20
 
