@@ -18,8 +18,7 @@ import numpy as np
 
 from l2r_jax import model as mdl
 from l2r_jax.obstacles import num_obstacles, obstacles_2017
-from l2r_jax.task import (CONTROL_DT, FALL_HEIGHT, LEFT_PSOAS, LEFT_PSOAS_2017, RIGHT_PSOAS, EnvConfig,
-                          observation, reward)
+from l2r_jax.task import CONTROL_DT, FALL_HEIGHT, EnvConfig, observation, reward, strength_scale
 
 
 class CpuRunEnv:
@@ -28,16 +27,11 @@ class CpuRunEnv:
     def __init__(self, config: EnvConfig | None = None, **overrides):
         self.config = config = dataclasses.replace(config or EnvConfig(), **overrides)
         self.n_slots = num_obstacles(config.difficulty, config.max_obstacles)
-        self.model = m = mdl.build(self.n_slots, config.model_path or mdl.MODEL_PATH)
-        if config.solver_iterations is not None:
-            m.opt.iterations = config.solver_iterations
-        if config.ls_iterations is not None:
-            m.opt.ls_iterations = config.ls_iterations
+        self.model = m = mdl.build(self.n_slots, config.model_path, config.solver_iterations, config.ls_iterations)
         self.data = mujoco.MjData(m)
         self.layout = mdl.layout(m)
         self.n_substeps = round(CONTROL_DT / m.opt.timestep)
         self._force0 = m.actuator_gainprm[:, 2].copy()
-        self._left_psoas = LEFT_PSOAS_2017 if config.quirks_2017 else LEFT_PSOAS
         self.obstacles = np.zeros((self.n_slots, 3))
         self.active = np.zeros(self.n_slots, bool)
         self.strength = np.ones(2)
@@ -72,7 +66,7 @@ class CpuRunEnv:
         m = self.model
         scale = np.ones(m.nu)
         if self.config.difficulty >= 2:
-            scale[RIGHT_PSOAS], scale[self._left_psoas] = self.strength[1], self.strength[0]
+            scale = strength_scale(np, m.nu, self.strength, self.config.quirks_2017)
         m.actuator_gainprm[:, 2] = m.actuator_biasprm[:, 2] = self._force0 * scale
         if self.n_slots and not self.config.quirks_2017:
             m.geom_size[self.layout.obstacle_geoms, 0] = np.where(self.active, self.obstacles[:, 2], 1e-6)

@@ -21,6 +21,7 @@ finished step's.
 from __future__ import annotations
 
 import dataclasses
+
 import jax
 import jax.numpy as jnp
 import mujoco
@@ -30,8 +31,7 @@ from mujoco import mjx
 
 from l2r_jax import model as mdl
 from l2r_jax.obstacles import num_obstacles, sample_course
-from l2r_jax.task import (CONTROL_DT, FALL_HEIGHT, LEFT_PSOAS, LEFT_PSOAS_2017, OBS_SIZE, RIGHT_PSOAS, EnvConfig,
-                          observation, reward)
+from l2r_jax.task import CONTROL_DT, FALL_HEIGHT, OBS_SIZE, EnvConfig, observation, reward, strength_scale
 
 
 @struct.dataclass
@@ -50,11 +50,7 @@ class RunEnv(Env):
         config = dataclasses.replace(config or EnvConfig(), **overrides)
         self.config = config
         self.n_slots = num_obstacles(config.difficulty, config.max_obstacles)
-        m = mdl.build(self.n_slots, config.model_path or mdl.MODEL_PATH)
-        if config.solver_iterations is not None:
-            m.opt.iterations = config.solver_iterations
-        if config.ls_iterations is not None:
-            m.opt.ls_iterations = config.ls_iterations
+        m = mdl.build(self.n_slots, config.model_path, config.solver_iterations, config.ls_iterations)
         self.mj_model = m
         self.layout = mdl.layout(m)
         self.n_substeps = round(CONTROL_DT / m.opt.timestep)
@@ -66,7 +62,6 @@ class RunEnv(Env):
         mujoco.mj_forward(m, d)
         self._data0 = mjx.put_data(m, d)
         self._lig_params = jnp.asarray(self.layout.ligament_params)
-        self._left_psoas = LEFT_PSOAS_2017 if config.quirks_2017 else LEFT_PSOAS
 
     @property
     def observation_size(self) -> int:
@@ -133,7 +128,7 @@ class RunEnv(Env):
         """The MJX model with this course's strengths and (quirks off) obstacle radii."""
         m = self.mjx_model
         if self.config.difficulty >= 2:
-            scale = jnp.ones(m.nu).at[RIGHT_PSOAS].set(course.strength[1]).at[self._left_psoas].set(course.strength[0])
+            scale = strength_scale(jnp, m.nu, course.strength, self.config.quirks_2017)
             m = m.replace(actuator_gainprm=m.actuator_gainprm.at[:, 2].multiply(scale),
                           actuator_biasprm=m.actuator_biasprm.at[:, 2].multiply(scale))
         if self.n_slots and not self.config.quirks_2017:

@@ -42,14 +42,17 @@ class Layout:
     obstacle_geoms: np.ndarray  # (n,) geom ids
 
 
-def build(max_obstacles: int = 0, model_path: str | Path = MODEL_PATH) -> mujoco.MjModel:
-    """Compile the MJCF with ``max_obstacles`` obstacle slots.
+def build(max_obstacles: int = 0, model_path: str | Path | None = None, solver_iterations: int | None = None,
+          ls_iterations: int | None = None) -> mujoco.MjModel:
+    """Compile the MJCF (default ``MODEL_PATH``) with ``max_obstacles`` obstacle slots, and
+    optionally other constraint-solver and line-search iteration caps than the MJCF's.
 
     Each obstacle is a mocap body (mass 1e-4 kg, like the original) holding a sphere that
     collides only with the four foot spheres (explicit pairs, no friction). Positions and,
     when the 2017 quirk is off, radii are set per episode in ``mjData.mocap_pos`` and
     ``mjModel.geom_size``.
     """
+    model_path = MODEL_PATH if model_path is None else model_path
     if not 0 <= max_obstacles <= 20:
         raise ValueError(f"max_obstacles must be in [0, 20] (the 2017 generator's cap), got {max_obstacles}")
     if not Path(model_path).is_file():
@@ -69,7 +72,12 @@ def build(max_obstacles: int = 0, model_path: str | Path = MODEL_PATH) -> mujoco
             # the stiffest soft contact that stays stable at this timestep.
             spec.add_pair(name=f"obstacle_{i}-{foot}", geomname1=f"obstacle_{i}", geomname2=foot,
                           condim=1, solref=[2 * spec.option.timestep, 1.0])
-    return spec.compile()
+    m = spec.compile()
+    if solver_iterations is not None:
+        m.opt.iterations = solver_iterations
+    if ls_iterations is not None:
+        m.opt.ls_iterations = ls_iterations
+    return m
 
 
 def layout(m: mujoco.MjModel) -> Layout:

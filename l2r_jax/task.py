@@ -77,3 +77,10 @@ def reward(xp, progress, ligament_torques):
     """(reward, ligament penalty): pelvis progress (m) - 1e-7 sqrt(sum of squared ligament torques (N m))."""
     penalty = LIGAMENT_PENALTY * xp.sqrt(xp.sum(ligament_torques ** 2))
     return progress - penalty, penalty
+
+
+def strength_scale(xp, nu: int, strength, quirks_2017: bool):
+    """(nu,) multipliers of max isometric force for the (left, right) psoas strengths."""
+    muscle = xp.arange(nu)
+    left = LEFT_PSOAS_2017 if quirks_2017 else LEFT_PSOAS
+    return xp.where(muscle == RIGHT_PSOAS, strength[1], xp.where(muscle == left, strength[0], 1.0))
