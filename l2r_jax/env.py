@@ -15,7 +15,8 @@ jit- and vmap-able, over an immutable ``brax.envs.base.State``:
 
 With ``auto_reset`` (the default) an env whose episode ended starts a new one inside ``step``:
 the returned ``obs`` and ``pipeline_state`` are the new episode's, ``reward`` and ``done`` the
-finished step's.
+finished step's. Auto-reset draws the new course from ``info["key"]``; to evaluate on given
+courses (``reset(key, obstacles, strength)``, e.g. the graded seeds) use ``auto_reset=False``.
 """
 
 from __future__ import annotations
