@@ -23,7 +23,8 @@ def apply_xla_cpu_workaround() -> None:
     if "jax" in sys.modules:
         from jax._src import xla_bridge
 
-        if xla_bridge.backends_are_initialized():
+        initialized = getattr(xla_bridge, "backends_are_initialized", None)  # private: may go away
+        if initialized is not None and initialized():
             warnings.warn(
                 f"JAX was initialized before l2r_jax was imported, so {XLA_CPU_FLAG} (a work-around "
                 "for an XLA:CPU deadlock with >= 512 envs) is not in effect; import l2r_jax first "
