@@ -18,7 +18,8 @@ import numpy as np
 
 from l2r_jax import model as mdl
 from l2r_jax.obstacles import num_obstacles, obstacles_2017
-from l2r_jax.task import CONTROL_DT, FALL_HEIGHT, EnvConfig, observation, reward, strength_scale
+from l2r_jax.task import (CONTROL_DT, FALL_HEIGHT, EnvConfig, collision_radii, fill_slots, observation, reward,
+                          strength_scale)
 
 
 class CpuRunEnv:
@@ -45,13 +46,7 @@ class CpuRunEnv:
                 seed = int(np.random.default_rng().integers(2 ** 31))
             obstacles, drawn_strength = obstacles_2017(seed, self.config.difficulty, self.config.max_obstacles)
             strength = drawn_strength if strength is None else strength
-        obstacles = np.asarray(obstacles, dtype=float).reshape(-1, 3)
-        if len(obstacles) > self.n_slots:
-            raise ValueError(f"{len(obstacles)} obstacles given but this env has {self.n_slots} slots")
-        k = len(obstacles)
-        self.obstacles = np.concatenate([obstacles[np.argsort(obstacles[:, 0], kind="stable")],
-                                         np.tile(mdl.PARKED_OBSTACLE, (self.n_slots - k, 1))])
-        self.active = np.arange(self.n_slots) < k
+        self.obstacles, self.active = fill_slots(np, np.asarray(obstacles, dtype=float).reshape(-1, 3), self.n_slots)
         self.strength = np.ones(2) if strength is None else np.asarray(strength, dtype=float).reshape(2)
         self._apply_course()
         m, d = self.model, self.data
@@ -69,7 +64,7 @@ class CpuRunEnv:
             scale = strength_scale(np, m.nu, self.strength, self.config.quirks_2017)
         m.actuator_gainprm[:, 2] = m.actuator_biasprm[:, 2] = self._force0 * scale
         if self.n_slots and not self.config.quirks_2017:
-            m.geom_size[self.layout.obstacle_geoms, 0] = np.where(self.active, self.obstacles[:, 2], 1e-6)
+            m.geom_size[self.layout.obstacle_geoms, 0] = collision_radii(np, self.obstacles, self.active)
 
     def _observe(self) -> np.ndarray:
         m, d, lay = self.model, self.data, self.layout

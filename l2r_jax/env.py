@@ -32,7 +32,8 @@ from mujoco import mjx
 
 from l2r_jax import model as mdl
 from l2r_jax.obstacles import num_obstacles, sample_course
-from l2r_jax.task import CONTROL_DT, FALL_HEIGHT, OBS_SIZE, EnvConfig, observation, reward, strength_scale
+from l2r_jax.task import (CONTROL_DT, FALL_HEIGHT, OBS_SIZE, EnvConfig, collision_radii, fill_slots, observation,
+                          reward, strength_scale)
 
 
 @struct.dataclass
@@ -89,15 +90,7 @@ class RunEnv(Env):
             drawn, drawn_strength = sample_course(key, self.config.difficulty, self.config.max_obstacles)
             active = jnp.ones(n, bool)
         else:
-            drawn = jnp.asarray(obstacles, dtype=jnp.float32).reshape(-1, 3)
-            k = drawn.shape[0]
-            if k > n:
-                raise ValueError(f"{k} obstacles given but this env has {n} slots "
-                                 f"(difficulty={self.config.difficulty}, max_obstacles={self.config.max_obstacles})")
-            order = jnp.argsort(drawn[:, 0])
-            parked = jnp.tile(jnp.asarray(mdl.PARKED_OBSTACLE, jnp.float32), (n - k, 1))
-            drawn = jnp.concatenate([drawn[order], parked])
-            active = jnp.arange(n) < k
+            drawn, active = fill_slots(jnp, jnp.asarray(obstacles, dtype=jnp.float32).reshape(-1, 3), n)
             drawn_strength = jnp.ones(2)
         if strength is not None:
             drawn_strength = jnp.asarray(strength, dtype=jnp.float32).reshape(2)
@@ -133,7 +126,7 @@ class RunEnv(Env):
             m = m.replace(actuator_gainprm=m.actuator_gainprm.at[:, 2].multiply(scale),
                           actuator_biasprm=m.actuator_biasprm.at[:, 2].multiply(scale))
         if self.n_slots and not self.config.quirks_2017:
-            radius = jnp.where(course.active, course.obstacles[:, 2], 1e-6)
+            radius = collision_radii(jnp, course.obstacles, course.active)
             m = m.replace(geom_size=m.geom_size.at[self.layout.obstacle_geoms, 0].set(radius))
         return m
 

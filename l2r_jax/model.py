@@ -14,6 +14,7 @@ import mujoco
 import numpy as np
 
 from l2r_jax.names import FOOT_SPHERES, MUSCLE_NAMES
+from l2r_jax.task import PARKED_OBSTACLE
 
 MODEL_PATH = Path(__file__).resolve().parent.parent / "models" / "gait9dof18musc.xml"  # install with pip -e
 
@@ -23,7 +24,6 @@ LEG_JOINTS = ("hip_flexion_r", "knee_angle_r", "ankle_angle_r", "hip_flexion_l",
               "ankle_angle_l")
 OBSERVED_BODIES = ("head", "pelvis", "torso", "toes_l", "toes_r", "talus_l", "talus_r")
 OBSTACLE_RADIUS_2017 = 0.1  # m: the radius every obstacle collided with in 2017 (quirk 2)
-PARKED_OBSTACLE = (0.0, -0.1, 0.0)  # (x, y, r) of an unused slot, as in the original
 
 
 @dataclasses.dataclass(frozen=True)

@@ -30,8 +30,9 @@ import numpy as np
 from l2r_jax import original
 from l2r_jax.task import (CONTROL_DT, FALL_HEIGHT, LEFT_PSOAS, LEFT_PSOAS_2017, RIGHT_PSOAS, EnvConfig,
                           observation)
+from l2r_jax.task import fill_slots
 from l2r_jax.task import reward as task_reward
-from l2r_jax.model import LEG_JOINTS, OBSERVED_BODIES, OBSTACLE_RADIUS_2017, PARKED_OBSTACLE, PELVIS
+from l2r_jax.model import LEG_JOINTS, OBSERVED_BODIES, OBSTACLE_RADIUS_2017, PELVIS
 from l2r_jax.names import FOOT_SPHERES, MUSCLE_NAMES
 from l2r_jax.obstacles import num_obstacles, obstacles_2017
 
@@ -163,14 +164,8 @@ class ReferenceEnv:
             drawn, drawn_strength = obstacles_2017(seed, self.config.difficulty, self.config.max_obstacles)
         else:
             drawn, drawn_strength = np.asarray(obstacles, dtype=float).reshape(-1, 3), (1.0, 1.0)
-            if len(drawn) > self.n_slots:
-                raise ValueError(f"{len(drawn)} obstacles given but this env has {self.n_slots} slots "
-                                 f"(difficulty={self.config.difficulty}, max_obstacles={self.config.max_obstacles})")
-            drawn = drawn[np.argsort(drawn[:, 0], kind="stable")]
         left, right = drawn_strength if strength is None else map(float, strength)
-        parked = np.tile(PARKED_OBSTACLE, (self.n_slots - len(drawn), 1))
-        self._obstacles = np.concatenate([drawn, parked]).reshape(-1, 3)
-        self._active = np.arange(self.n_slots) < len(drawn)
+        self._obstacles, self._active = fill_slots(np, drawn, self.n_slots)
         self._strength = (float(left), float(right))
         self._state = self._initial_state()
         self._steps = 0

@@ -84,3 +84,22 @@ def strength_scale(xp, nu: int, strength, quirks_2017: bool):
     muscle = xp.arange(nu)
     left = LEFT_PSOAS_2017 if quirks_2017 else LEFT_PSOAS
     return xp.where(muscle == RIGHT_PSOAS, strength[1], xp.where(muscle == left, strength[0], 1.0))
+
+
+PARKED_OBSTACLE = (0.0, -0.1, 0.0)  # (x, y, r) of an unused slot, as in the original
+UNUSED_RADIUS = 1e-6  # m: an unused slot's collision radius when radii reach the physics
+
+
+def fill_slots(xp, obstacles, n_slots: int):
+    """(obstacles (n_slots, 3) x-sorted then parked, active (n_slots,)) from k <= n_slots rows."""
+    k = obstacles.shape[0]
+    if k > n_slots:
+        raise ValueError(f"{k} obstacles given but this env has {n_slots} slots")
+    parked = xp.tile(xp.asarray(PARKED_OBSTACLE, dtype=obstacles.dtype), (n_slots - k, 1))
+    filled = xp.concatenate([obstacles[xp.argsort(obstacles[:, 0], stable=True)], parked])
+    return filled, xp.arange(n_slots) < k
+
+
+def collision_radii(xp, obstacles, active):
+    """Per-slot collision radius (m) when the observed radius reaches the physics (quirks off)."""
+    return xp.where(active, obstacles[:, 2], UNUSED_RADIUS)
