@@ -2,12 +2,13 @@
 
     python train.py                                   # CPU demo: DDPG (report preset), 16 envs, 20k steps
     python train.py algo=ddpg num_envs=1024 total_steps=20_000_000
+    python train.py algo=ppo num_envs=4096 total_steps=100_000_000
     python train.py algo=ddpg_report env.obs=raw41 env.difficulty=2 run_dir=runs/d2
     python train.py resume=runs/d2 total_steps=40_000_000   # continue from the last checkpoint
 
-``algo`` picks a preset (``ddpg``, ``naf``: tuned for thousands of envs; ``ddpg_report``,
-``naf_report``: the report's), ``algo.<field>=value`` changes one of its hyperparameters
-(``l2r_jax.ddpg.DDPGConfig``, ``l2r_jax.naf.NAFConfig``); the other
+``algo`` picks a preset (``ddpg``, ``naf``, ``ppo``: tuned for thousands of envs; ``ddpg_report``,
+``naf_report``, ``ppo_report``: the report's), ``algo.<field>=value`` changes one of its
+hyperparameters (``l2r_jax.ddpg.DDPGConfig``, ``l2r_jax.naf.NAFConfig``, ``l2r_jax.ppo.PPOConfig``); the other
 keys are ``l2r_jax.training.TrainConfig``'s and ``env.<field>`` ``EnvSettings``'. A misspelt key or
 a bad value stops before anything runs, with a message that names it.
 """
@@ -22,9 +23,9 @@ import hydra
 from hydra.core.config_store import ConfigStore
 from omegaconf import MISSING, DictConfig, ListConfig, OmegaConf
 
-from l2r_jax import ddpg, naf, training
+from l2r_jax import ddpg, naf, ppo, training
 
-PRESETS = {**ddpg.PRESETS, **naf.PRESETS}
+PRESETS = {**ddpg.PRESETS, **naf.PRESETS, **ppo.PRESETS}
 DEFAULT_ALGO = "ddpg_report"  # small networks and batches: the CPU demo
 
 
@@ -62,6 +63,12 @@ def to_train_config(cfg: DictConfig) -> training.TrainConfig:
     return training.TrainConfig(**fields)
 
 
+def compose(overrides: list[str]) -> training.TrainConfig:
+    """The TrainConfig that ``python train.py OVERRIDES...`` runs (for benchmarks and notebooks)."""
+    with hydra.initialize(version_base=None, config_path=None):
+        return to_train_config(hydra.compose("train", overrides=list(overrides)))
+
+
 @hydra.main(version_base=None, config_name="train")
 def main(cfg: DictConfig) -> None:
     try:
@@ -70,7 +77,7 @@ def main(cfg: DictConfig) -> None:
         sys.exit(f"train.py: bad configuration: {e}")
     try:
         run_dir = training.train(train_cfg)
-    except training.RunDirError as e:
+    except (training.RunDirError, training.TrainingDiverged) as e:
         sys.exit(f"train.py: {e}")
     print(f"run_dir: {run_dir}")
 

@@ -11,6 +11,11 @@ from brax.envs.base import Env
 EPISODE_STEPS = (500, 1000)  # control steps (10 ms); the report's test episodes had 500
 
 
+def eval_metric_names(episode_steps: tuple[int, ...] = EPISODE_STEPS) -> list[str]:
+    """The metrics ``evaluate`` returns (see ``make_evaluate``)."""
+    return [f"eval/{kind}_{t}" for t in episode_steps for kind in ("distance_m", "steps")]
+
+
 def make_evaluate(env: Env, act: Callable[[Any, jax.Array], jax.Array], num_envs: int, seed: int,
                   frame_skip: int = 1, episode_steps: tuple[int, ...] = EPISODE_STEPS):
     """Jitted ``evaluate(params) -> metrics``: ``num_envs`` episodes from the same courses every

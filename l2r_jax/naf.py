@@ -4,14 +4,17 @@ Q is quadratic in the action, so its maximum is known in closed form: mu(x) is t
 and V(x) the state value. Three MLPs: V(x) -> 1; mu(x) -> n with sigmoid output (muscle
 excitations in [0, 1]); l(x) -> n(n+1)/2 entries of a lower-triangular L(x) (n = action size).
 
-    L            = diag(exp(l[:n])) + strict lower triangle filled row by row with l[n:]
+    L            = diag(exp(b tanh(l[:n] / b))) + strict lower triangle filled row by row with l[n:]
     P            = L L^T                                   (positive definite)
     Q(x, u)      = V(x) - 1/2 (u - mu(x))^T P(x) (u - mu(x)) = V(x) - 1/2 |L(x)^T (u - mu(x))|^2
     y            = r + discount * V_target(x')             (max_u Q_target(x', u) = V_target(x'))
     loss         = mean((Q(x, u) - y)^2)                   (one Adam over V, mu and l)
     V_target     <- (1 - tau) V_target + tau V             (Polyak, every update)
 
-Only V has a target network: the target is V_target(x') alone, mu and L never enter it.
+Only V has a target network: the target is V_target(x') alone, mu and L never enter it. The
+paper's diagonal is exp(l); ours bounds its log smoothly to [-b, b], b = ``LOG_DIAG_BOUND`` = 5
+(P's diagonal within e^-10..e^10): with unnormalized observations (an absent obstacle is reported
+100 m ahead) exp(l) overflowed float32 in the first updates (naf_report, 8 envs: NaN losses).
 Presets: ``PRESETS["naf_report"]`` is the report's (V and mu [32, 32, 16], L [64, 64], relu,
 gamma 0.995, replay 100k, batch 100, lr 1e-3, OU theta 0.15 / mu 0 / sigma 0.2, tau 1e-3);
 ``PRESETS["naf"]`` is sized for thousands of envs, like ``ddpg.PRESETS["ddpg"]``.
@@ -61,6 +64,9 @@ PRESETS = {
 }
 
 
+LOG_DIAG_BOUND = 5.0  # |log L_ii| < 5
+
+
 def tril_index(n: int) -> np.ndarray:
     """[n, n] int: where each entry of L is read from ``concat([0], exp(l[:n]), l[n:])``."""
     index = np.zeros((n, n), np.int32)  # upper triangle: the 0
@@ -71,9 +77,11 @@ def tril_index(n: int) -> np.ndarray:
 
 
 def lower_triangular(entries: jax.Array, n: int) -> jax.Array:
-    """[..., n(n+1)/2] -> L [..., n, n]: diagonal exp(entries[:n]), strict lower triangle
-    entries[n:] row by row, zeros above. A gather, so gradients stay finite (no masked exp)."""
-    padded = jnp.concatenate([jnp.zeros_like(entries[..., :1]), jnp.exp(entries[..., :n]), entries[..., n:]], -1)
+    """[..., n(n+1)/2] -> L [..., n, n]: diagonal exp(b tanh(entries[:n] / b)), strict lower
+    triangle entries[n:] row by row, zeros above. A gather, so gradients stay finite (no masked exp)."""
+    b = LOG_DIAG_BOUND
+    diagonal = jnp.exp(b * jnp.tanh(entries[..., :n] / b))
+    padded = jnp.concatenate([jnp.zeros_like(entries[..., :1]), diagonal, entries[..., n:]], -1)
     return padded[..., tril_index(n)]
 
 

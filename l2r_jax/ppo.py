@@ -43,6 +43,7 @@ from l2r_jax.compat import install_jax_shims_for_brax
 
 ACTIVATIONS = ("swish", "relu", "tanh")  # those l2r_jax.policy runs; brax's default is swish
 _STATS = ("episode_metrics", "episode_done")
+LOSSES = ("policy_loss", "v_loss", "entropy_loss", "total_loss", "kl_mean")  # brax's, as train/<name> metrics
 
 
 @dataclasses.dataclass(frozen=True)
@@ -96,6 +97,17 @@ class PPOConfig:
         for name in ("unroll_length", "batch_size", "num_minibatches", "num_updates_per_batch"):
             if getattr(self, name) < 1:
                 raise ValueError(f"algo.{name} must be >= 1, got {getattr(self, name)}")
+
+    def check_num_envs(self, num_envs: int):
+        """Raise ValueError unless ``num_envs`` divides ``sequences_per_update`` (each env unrolls an equal share)."""
+        if self.sequences_per_update % num_envs:
+            raise ValueError(f"num_envs={num_envs} must divide algo.batch_size * algo.num_minibatches = "
+                             f"{self.batch_size} * {self.num_minibatches} = {self.sequences_per_update} "
+                             "(sequences per update; each env unrolls an equal share)")
+
+    def planned_steps(self, total_steps: int, num_epochs: int) -> int:
+        """Env steps ``train_ppo`` runs for ``total_steps`` in ``num_epochs`` epochs of whole updates."""
+        return num_epochs * math.ceil(total_steps / (num_epochs * self.steps_per_update)) * self.steps_per_update
 
     @property
     def sequences_per_update(self) -> int:
@@ -177,6 +189,17 @@ def network_factory(cfg: PPOConfig) -> Callable:
     return functools.partial(ppo_networks.make_ppo_networks, policy_hidden_layer_sizes=tuple(cfg.policy_hidden),
                              value_hidden_layer_sizes=tuple(cfg.value_hidden),
                              activation=getattr(linen, cfg.activation))
+
+
+def init_params(cfg: PPOConfig, obs_size: int, action_size: int = 18, key: jax.Array | None = None) -> tuple:
+    """(normalizer, policy, value) as brax's ``ppo.train`` initializes them: the structure of
+    ``PPOResult.params`` (``jax.eval_shape`` of this is a checkpoint's template)."""
+    from brax.training.acme import running_statistics
+
+    key = jax.random.PRNGKey(0) if key is None else key
+    nets = network_factory(cfg)(obs_size, action_size)
+    return (running_statistics.init_state(jnp.zeros(obs_size, jnp.float32)), nets.policy_network.init(key),
+            nets.value_network.init(key))
 
 
 def make_inference(cfg: PPOConfig, obs_size: int, action_size: int = 18):
@@ -277,10 +300,7 @@ def train_ppo(env: Env, eval_env: Env | None, cfg: PPOConfig, *, num_envs: int, 
     if eval_env is not None and eval_env.config.auto_reset:
         raise ValueError("train_ppo's eval_env needs auto_reset=False (brax's evaluator reads info['steps'] "
                          "at the last step)")
-    if cfg.sequences_per_update % num_envs:
-        raise ValueError(f"num_envs={num_envs} must divide algo.batch_size * algo.num_minibatches = "
-                         f"{cfg.batch_size} * {cfg.num_minibatches} = {cfg.sequences_per_update} "
-                         "(sequences per update; each env unrolls an equal share)")
+    cfg.check_num_envs(num_envs)
     devices = min(jax.local_device_count(), max_devices or jax.local_device_count())
     if num_envs % devices or cfg.batch_size % devices:
         raise ValueError(f"num_envs={num_envs} and algo.batch_size={cfg.batch_size} must be multiples of the "
@@ -320,7 +340,7 @@ def train_ppo(env: Env, eval_env: Env | None, cfg: PPOConfig, *, num_envs: int, 
             raise _Stop
 
     max_steps = env.config.max_episode_steps
-    num_timesteps = num_epochs * math.ceil(total_steps / (num_epochs * cfg.steps_per_update)) * cfg.steps_per_update
+    num_timesteps = cfg.planned_steps(total_steps, num_epochs)
     kwargs = dict(
         num_timesteps=num_timesteps, max_devices_per_host=max_devices, wrap_env=True, wrap_env_fn=wrap_for_brax,
         num_envs=num_envs, episode_length=math.ceil(max_steps / frame_skip), action_repeat=1,

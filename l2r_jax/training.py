@@ -1,13 +1,15 @@
 """The training driver: run directory, jitted epochs, logging, evaluation, checkpoints, export.
 
-Host side only (style: the host/device boundary is here). ``train(cfg)`` runs an algorithm
-in epochs of ``steps_per_epoch`` batched env steps, each one jitted call, and around them:
+Host side only (style: the host/device boundary is here). ``train(cfg)`` runs an algorithm in
+epochs, each one jitted call (DDPG, NAF: ``steps_per_epoch`` batched env steps; PPO: brax's
+epochs of whole updates, see ``_train_ppo``), and around them, the same for every algorithm:
 
 - ``run_dir/metrics.csv`` and TensorBoard events: env steps, wall time, env steps/s, training
   episodes' distance and steps, losses, evaluation (``l2r_jax.evaluate``);
-- ``run_dir/checkpoints/<env_steps>``: Orbax checkpoints of the whole training state every
-  ``checkpoint_every`` env steps and at the end; ``resume=run_dir`` continues from the last
-  one and gives the same numbers as a run that was never interrupted;
+- ``run_dir/checkpoints/<env_steps>``: Orbax checkpoints every ``checkpoint_every`` env steps
+  and at the end. DDPG and NAF save the whole training state, and ``resume=run_dir`` gives the
+  same numbers as a run that was never interrupted; PPO saves networks and normalizer, and
+  resume is a warm start (``_train_ppo``);
 - ``run_dir/policy.npz`` (``l2r_jax.policy``, no pickle) and ``run_dir/learning_curve.png`` at
   the end; ``run_dir/config.json``, the resolved configuration.
 
@@ -29,14 +31,18 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from l2r_jax import ddpg, naf, offpolicy
-from l2r_jax.evaluate import EPISODE_STEPS, make_evaluate
+from l2r_jax import ddpg, naf, offpolicy, ppo
+from l2r_jax.evaluate import EPISODE_STEPS, eval_metric_names, make_evaluate
 from l2r_jax.transform import OBS_LAYOUTS
 from l2r_jax.wrappers import make_env
 
 
 class RunDirError(ValueError):
     """A run directory that cannot be used as asked (exists, or holds nothing to resume)."""
+
+
+class TrainingDiverged(RuntimeError):
+    """A loss or an evaluation went non-finite: the run stops before checkpointing it."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -63,7 +69,7 @@ class TrainConfig:
     env: EnvSettings = dataclasses.field(default_factory=EnvSettings)
     num_envs: int = 16
     total_steps: int = 20_000  # env steps of all envs
-    steps_per_epoch: int = 25  # batched env steps per jitted call
+    steps_per_epoch: int = 25  # batched env steps per jitted call (DDPG, NAF; PPO's epochs are brax's)
     seed: int = 0
     run_dir: str | None = None  # default: runs/<algo>-<date>-<time>
     resume: str | None = None  # a run_dir to continue from its last checkpoint
@@ -79,6 +85,8 @@ class TrainConfig:
         for name in ("num_envs", "total_steps", "steps_per_epoch", "checkpoint_every", "eval_every", "eval_envs"):
             if getattr(self, name) < 1:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
+        if isinstance(self.algo, ppo.PPOConfig):
+            self.algo.check_num_envs(self.num_envs)
         if self.resume is not None and self.run_dir is not None and Path(self.run_dir) != Path(self.resume):
             raise ValueError(f"resume={self.resume} continues that run in place; run_dir={self.run_dir} differs")
 
@@ -95,7 +103,7 @@ def algorithm_name(algo_cfg) -> str:
     raise ValueError(f"no algorithm for a config of type {type(algo_cfg).__name__}")
 
 
-ALGORITHMS = {"ddpg": (ddpg.DDPGConfig, ddpg.DDPG), "naf": (naf.NAFConfig, naf.NAF)}
+ALGORITHMS = {"ddpg": (ddpg.DDPGConfig, ddpg.DDPG), "naf": (naf.NAFConfig, naf.NAF), "ppo": (ppo.PPOConfig, None)}
 
 
 def _jsonable(x):
@@ -210,13 +218,14 @@ def plot_learning_curve(run_dir: Path):
 
 def _pack(tree) -> dict:
     """The non-empty leaves of a pytree by index (Orbax refuses zero-size arrays; MJX has some)."""
-    return {str(i): x for i, x in enumerate(jax.tree.leaves(tree)) if x.size}
+    return {str(i): jnp.asarray(x) if isinstance(x, float) else x  # brax's normalizer has a float leaf
+            for i, x in enumerate(jax.tree.leaves(tree)) if np.size(x)}
 
 
 def _unpack(packed: dict, template):
     """Inverse of ``_pack`` given the tree's structure (``jax.eval_shape``)."""
     leaves, tree = jax.tree.flatten(template)
-    return jax.tree.unflatten(tree, [packed[str(i)] if x.size else jnp.zeros(x.shape, x.dtype)
+    return jax.tree.unflatten(tree, [packed[str(i)] if np.size(x) else jnp.zeros(x.shape, x.dtype)
                                      for i, x in enumerate(leaves)])
 
 
@@ -224,81 +233,179 @@ def _due(before: int, after: int, every: int) -> bool:
     return after // every > before // every
 
 
-def train(cfg: TrainConfig) -> Path:
-    """Run (or resume) a training run; returns its run_dir."""
+def _checkpoints(cfg: TrainConfig, run_dir: Path):
+    """The run's Orbax manager and the step to resume from (None for a new run)."""
     import orbax.checkpoint as ocp
 
+    manager = ocp.CheckpointManager((run_dir / "checkpoints").absolute(),
+                                    options=ocp.CheckpointManagerOptions(max_to_keep=3, create=True))
+    resume_step = manager.latest_step() if cfg.resume is not None else None
+    if cfg.resume is not None and resume_step is None:
+        manager.close()
+        raise RunDirError(f"resume={cfg.resume}: checkpoints/ holds no checkpoint")
+    return manager, resume_step
+
+
+def _save(manager, steps: int, tree):
+    import orbax.checkpoint as ocp
+
+    manager.save(steps, args=ocp.args.StandardSave(_pack(tree)))
+    manager.wait_until_finished()  # the next epoch donates the state's buffers
+
+
+def _restore(manager, steps: int, init):
+    """The checkpoint at ``steps`` in the structure ``init()`` returns."""
+    import orbax.checkpoint as ocp
+
+    template = jax.eval_shape(init)
+    return _unpack(manager.restore(steps, args=ocp.args.StandardRestore(_pack(template))), template)
+
+
+class _Epochs:
+    """What happens after each epoch, for every algorithm: the metrics row, evaluation and
+    checkpoint when due, the progress bar, the time limit."""
+
+    def __init__(self, cfg: TrainConfig, run_dir: Path, log: RunLog, manager, evaluate, steps: int, total: int,
+                 wall0: float):
+        self.cfg, self.log, self.manager, self.evaluate = cfg, log, manager, evaluate
+        self.steps, self.total = steps, total
+        self.t_start = time.perf_counter() - wall0
+        self.bar = _progress(cfg, total, steps)
+        self.distance = float("nan")
+        self.last_row: dict[str, float] = {}
+
+    def done(self) -> bool:
+        return self.steps >= self.total
+
+    def after(self, steps: int, row: dict[str, float], eval_params, checkpoint) -> bool:
+        """Log the epoch that reached ``steps``; ``checkpoint()`` is the tree to save when due.
+        Returns whether the run is over (steps reached, or out of time)."""
+        cfg, before, self.steps = self.cfg, self.steps, steps
+        wall = time.perf_counter() - self.t_start
+        out_of_time = cfg.max_minutes is not None and wall >= 60 * cfg.max_minutes
+        last = self.done() or out_of_time
+        if _due(before, steps, cfg.eval_every) or last:
+            row = {**row, **{k: float(v) for k, v in jax.device_get(self.evaluate(eval_params)).items()}}
+        self.log.write(steps, wall, row)
+        bad = sorted(k for k, v in row.items() if not math.isfinite(v))
+        if bad:
+            kept = self.manager.latest_step()
+            raise TrainingDiverged(f"training diverged at {steps:,} env steps: {', '.join(bad)} not finite "
+                                   f"(metrics.csv has the row); " + (f"the last checkpoint is at {kept:,}" if kept
+                                                                     else "no checkpoint was written"))
+        if _due(before, steps, cfg.checkpoint_every) or last:
+            _save(self.manager, steps, {**checkpoint(), "wall_s": jnp.asarray(wall)})
+        self.distance = row.get("train/distance_m", self.distance)
+        self.bar.update(steps - before)
+        self.bar.set_postfix_str(f"{row['perf/env_steps_per_s']:,.0f} env steps/s, distance {self.distance:.2f} m")
+        self.last_row = row
+        return last
+
+    def close(self):
+        self.bar.close()
+        self.log.close()
+        self.manager.close()
+
+
+def _export_info(run_dir: Path, steps: int) -> dict:
+    final = read_metrics(run_dir)[-1]
+    return {"env_steps": steps, **{k: v for k, v in final.items() if k.startswith("eval/")}}
+
+
+def _make_evaluate(cfg: TrainConfig, eval_env, act):
+    return make_evaluate(eval_env, act, cfg.eval_envs, cfg.eval_seed, cfg.env.frame_skip,
+                         tuple(cfg.eval_episode_steps))
+
+
+def train(cfg: TrainConfig) -> Path:
+    """Run (or resume) a training run; returns its run_dir."""
     name = algorithm_name(cfg.algo)
     run_dir = prepare_run_dir(cfg, name)
+    (_train_ppo if name == "ppo" else _train_offpolicy)(cfg, run_dir)
+    plot_learning_curve(run_dir)
+    return run_dir
+
+
+def _train_offpolicy(cfg: TrainConfig, run_dir: Path):
+    """DDPG or NAF: ``steps_per_epoch`` batched env steps per jitted call; exact resume."""
     env, eval_env = _env(cfg, auto_reset=True), _env(cfg, auto_reset=False)
-    agent = ALGORITHMS[name][1](cfg.algo, env.observation_size, env.action_size)
+    agent = ALGORITHMS[algorithm_name(cfg.algo)][1](cfg.algo, env.observation_size, env.action_size)
     epoch = offpolicy.make_epoch(cfg.algo, env, agent, cfg.env.obs, cfg.steps_per_epoch)
 
     def act(params, obs):
         agent_params, normalizer = params
         return agent.policy(agent_params, offpolicy.normalized(cfg.algo, normalizer, obs))
 
-    evaluate = make_evaluate(eval_env, act, cfg.eval_envs, cfg.eval_seed, cfg.env.frame_skip,
-                             tuple(cfg.eval_episode_steps))
+    evaluate = _make_evaluate(cfg, eval_env, act)
     init = lambda: {"state": offpolicy.init(cfg.algo, env, agent, cfg.num_envs, jax.random.PRNGKey(cfg.seed)),
                     "wall_s": jnp.zeros(())}
-    manager = ocp.CheckpointManager((run_dir / "checkpoints").absolute(),
-                                    options=ocp.CheckpointManagerOptions(max_to_keep=3, create=True))
-    resume_step = manager.latest_step() if cfg.resume is not None else None
-    if cfg.resume is not None and resume_step is None:
-        raise RunDirError(f"resume={cfg.resume}: checkpoints/ holds no checkpoint")
-    if resume_step is not None:
-        template = jax.eval_shape(init)
-        packed = manager.restore(resume_step, args=ocp.args.StandardRestore(_pack(template)))
-        ckpt = _unpack(packed, template)
-    else:
-        ckpt = jax.jit(init)()
-    state, wall0 = ckpt["state"], float(ckpt["wall_s"])
+    manager, resume_step = _checkpoints(cfg, run_dir)
+    ckpt = _restore(manager, resume_step, init) if resume_step is not None else jax.jit(init)()
+    state = ckpt["state"]
     metric_names = sorted(jax.eval_shape(epoch, state)[1])
-    eval_names = sorted(jax.eval_shape(evaluate, (agent.policy_params(state.agent), state.normalizer)))
     log = RunLog(run_dir, ["perf/env_steps_per_s", "train/episodes", "train/distance_m", "train/steps",
-                           *[k for k in metric_names if k.startswith("train/")], *eval_names], resume_step)
-
-    steps = int(state.env_steps)
+                           *[k for k in metric_names if k.startswith("train/")],
+                           *eval_metric_names(cfg.eval_episode_steps)], resume_step)
     total = math.ceil(cfg.total_steps / cfg.steps_per_call) * cfg.steps_per_call
-    bar = _progress(cfg, total, steps)
-    last_distance = float("nan")
-    t_start = time.perf_counter() - wall0
-    out_of_time = False
+    run = _Epochs(cfg, run_dir, log, manager, evaluate, int(state.env_steps), total, float(ckpt["wall_s"]))
     try:
-        while steps < total and not out_of_time:
+        over = run.done()
+        while not over:
             t0 = time.perf_counter()
             state, m = epoch(state)
             m = jax.device_get(m)
-            before, steps = steps, int(state.env_steps)
-            rate = cfg.steps_per_call / (time.perf_counter() - t0)
-            row = {"perf/env_steps_per_s": rate, "train/episodes": float(m["episodes"]),
-                   **{k: float(v) for k, v in m.items() if k.startswith("train/")}}
+            row = {"perf/env_steps_per_s": cfg.steps_per_call / (time.perf_counter() - t0),
+                   "train/episodes": float(m["episodes"]), **{k: float(v) for k, v in m.items() if k.startswith("train/")}}
             if m["episodes"] > 0:
-                last_distance = float(m["episode_distance_sum"] / m["episodes"])
-                row["train/distance_m"] = last_distance
+                row["train/distance_m"] = float(m["episode_distance_sum"] / m["episodes"])
                 row["train/steps"] = float(m["episode_steps_sum"] / m["episodes"]) * cfg.env.frame_skip
-            wall = time.perf_counter() - t_start
-            out_of_time = cfg.max_minutes is not None and wall >= 60 * cfg.max_minutes
-            last = steps >= total or out_of_time
-            if _due(before, steps, cfg.eval_every) or last:
-                row.update({k: float(v) for k, v in jax.device_get(
-                    evaluate((agent.policy_params(state.agent), state.normalizer))).items()})
-            log.write(steps, wall, row)
-            if _due(before, steps, cfg.checkpoint_every) or last:
-                manager.save(steps, args=ocp.args.StandardSave(_pack({"state": state, "wall_s": jnp.asarray(wall)})))
-                manager.wait_until_finished()  # the next epoch donates the state's buffers
-            bar.update(steps - before)
-            bar.set_postfix_str(f"{rate:,.0f} env steps/s, distance {last_distance:.2f} m")
+            over = run.after(int(state.env_steps), row, (agent.policy_params(state.agent), state.normalizer),
+                             lambda: {"state": state})
     finally:
-        bar.close()
-        log.close()
-        manager.close()
-    final = read_metrics(run_dir)[-1]
-    export_policy(run_dir / "policy.npz", cfg, agent, state,
-                  info={"env_steps": steps, **{k: v for k, v in final.items() if k.startswith("eval/")}})
-    plot_learning_curve(run_dir)
-    return run_dir
+        run.close()
+    export_policy(run_dir / "policy.npz", cfg, agent, state, info=_export_info(run_dir, run.steps))
+
+
+def _train_ppo(cfg: TrainConfig, run_dir: Path):
+    """PPO through brax (``l2r_jax.ppo.train_ppo``): brax's epochs end where evaluation or a
+    checkpoint is due (whole updates of ``algo.steps_per_update`` env steps).
+
+    Checkpoints hold the networks and the observation normalizer (brax 0.14.2 restores nothing
+    else), so ``resume`` is a warm start from the last checkpoint: the step count, wall time and
+    metrics continue, Adam's moments and the envs start afresh and the keys come from
+    ``seed + env steps``; the continued run is not identical to an uninterrupted one.
+    """
+    env, eval_env = _env(cfg, auto_reset=True), _env(cfg, auto_reset=False)
+    act = ppo.make_act(cfg.algo, env.observation_size, env.action_size)
+    evaluate = _make_evaluate(cfg, eval_env, act)
+    init = lambda: {"params": ppo.init_params(cfg.algo, env.observation_size, env.action_size),
+                    "wall_s": jnp.zeros(())}
+    manager, resume_step = _checkpoints(cfg, run_dir)
+    start, params, wall0 = 0, None, 0.0
+    if resume_step is not None:
+        ckpt = _restore(manager, resume_step, init)
+        start, params, wall0 = resume_step, ckpt["params"], float(ckpt["wall_s"])
+    log = RunLog(run_dir, ["perf/env_steps_per_s", "train/distance_m", "train/steps", "train/episode_reward",
+                           *(f"train/{k}" for k in ppo.LOSSES), *eval_metric_names(cfg.eval_episode_steps)],
+                 resume_step)
+    remaining = max(0, cfg.total_steps - start)
+    num_epochs = max(1, min(math.ceil(remaining / min(cfg.eval_every, cfg.checkpoint_every)),
+                            math.ceil(remaining / cfg.algo.steps_per_update)))
+    run = _Epochs(cfg, run_dir, log, manager, evaluate, start,
+                  start + (cfg.algo.planned_steps(remaining, num_epochs) if remaining else 0), wall0)
+
+    def progress(step, metrics, brax_params):
+        return run.after(start + step, metrics, tuple(brax_params[:2]), lambda: {"params": tuple(brax_params)})
+
+    try:
+        if not run.done():
+            params = ppo.train_ppo(env, None, cfg.algo, num_envs=cfg.num_envs, total_steps=remaining,
+                                   seed=(cfg.seed + start) % 2 ** 31, num_epochs=num_epochs, progress_fn=progress,
+                                   num_eval_envs=cfg.eval_envs, restore_params=params).params
+    finally:
+        run.close()
+    ppo.export_ppo_policy(run_dir / "policy.npz", params, cfg.algo, _jsonable(cfg.env), cfg.env.obs,
+                          info=_export_info(run_dir, run.steps))
 
 
 def _progress(cfg: TrainConfig, total: int, done: int):

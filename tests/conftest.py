@@ -32,6 +32,15 @@ class Compiled:
 
 
 @pytest.fixture(scope="session")
+def compile_cache(tmp_path_factory):
+    """A persistent XLA cache shared with subprocesses and later runs, so each program compiles once."""
+    path = tmp_path_factory.mktemp("xla_cache")
+    jax.config.update("jax_compilation_cache_dir", str(path))
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
+    return path
+
+
+@pytest.fixture(scope="session")
 def flat():
     """Difficulty 0, the default env."""
     return Compiled(l2r_jax.RunEnv())

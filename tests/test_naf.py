@@ -49,14 +49,36 @@ def test_q_is_v_minus_the_quadratic_form_of_l_lt(small):
     lowers = agent.heads(p, batch.obs)[2]
     u = np.asarray(batch.action)
     for b in range(5):
-        e = entries[b]  # diagonal first (exp), then the strict lower triangle row by row
-        lower = np.array([[np.exp(e[0]), 0, 0],
-                          [e[3], np.exp(e[1]), 0],
-                          [e[4], e[5], np.exp(e[2])]])
+        e = entries[b]  # diagonal first (bounded exp), then the strict lower triangle row by row
+        d = np.exp(5.0 * np.tanh(e[:3] / 5.0))
+        lower = np.array([[d[0], 0, 0],
+                          [e[3], d[1], 0],
+                          [e[4], e[5], d[2]]])
         d = u[b] - mu[b]
         np.testing.assert_allclose(q[b], v[b] - 0.5 * d @ lower @ lower.T @ d, rtol=1e-5, atol=1e-6)
         np.testing.assert_allclose(lowers[b], lower, rtol=1e-5)
     np.testing.assert_allclose(v_q, v, rtol=1e-6)
+
+
+def test_loss_and_gradients_stay_finite_on_observations_of_100(monkeypatch):
+    """An absent obstacle is observed 100 m ahead: unnormalized, the paper's exp(l) overflows
+    float32 in the report's networks (57 observations, 18 actions); the bounded diagonal does not."""
+    agent = naf.NAF(naf.PRESETS["naf_report"], obs_size=57, action_size=18)
+    state = agent.init(jax.random.PRNGKey(1))
+    k = jax.random.split(jax.random.PRNGKey(1), 2)
+    obs = jnp.where(jnp.arange(57) % 3 == 0, 100.0, jax.random.normal(k[0], (8, 57)))  # x of "no obstacle" and more
+    batch = Transition(obs=obs, action=jax.random.uniform(k[1], (8, 18)), reward=jnp.ones(8), discount=jnp.ones(8),
+                       next_obs=obs)
+
+    def loss_and_grads():
+        (loss, _), grads = jax.value_and_grad(agent.loss, has_aux=True)(state.params, state, batch)
+        return [loss, *jax.tree.leaves(grads)]
+
+    assert all(bool(jnp.all(jnp.isfinite(x))) for x in loss_and_grads())
+    diagonal = jnp.diagonal(agent.heads(state.params, obs)[2], axis1=-2, axis2=-1)
+    assert float(diagonal.max()) <= np.exp(naf.LOG_DIAG_BOUND) * (1 + 1e-6)  # float32
+    monkeypatch.setattr(naf, "LOG_DIAG_BOUND", 1e9)  # exp(l), unbounded
+    assert not all(bool(jnp.all(jnp.isfinite(x))) for x in loss_and_grads())
 
 
 def test_p_is_positive_definite_and_q_peaks_at_mu(small):

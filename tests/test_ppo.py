@@ -1,5 +1,6 @@
-"""PPO through brax's ppo.train: it runs on RunEnv (raw41) and make_env's transformed57 with the
-compat shim, reports metrics, stops when asked, and exports a policy.npz that acts as brax does.
+"""PPO through brax's ppo.train: through train.py's driver (raw41: metrics, evaluation, checkpoints,
+warm resume, a policy.npz that acts as brax does) and directly on make_env's transformed57 with
+frame skip (metrics, stopping when asked), with the compat shim.
 
 Tiny on purpose: 4 envs, sequences of 5 steps, 8 sequences per update (40 env steps), one epoch
 over 2 minibatches; episodes of 20 control steps so that some finish (step limit: truncation).
@@ -13,8 +14,10 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+import orbax.checkpoint as ocp
+
 import l2r_jax
-from l2r_jax import ppo
+from l2r_jax import ppo, training
 from l2r_jax.policy import load_policy
 from l2r_jax.wrappers import make_env
 
@@ -44,66 +47,104 @@ def raw_env():
     return l2r_jax.RunEnv(max_episode_steps=EPISODE)
 
 
-@pytest.fixture(scope="module")
-def runs(raw_env):
-    """Both training runs, in two threads: XLA compiles each (~1 min) on one core, there are two."""
-    def raw41():
-        rec = Recorder()
-        return ppo.train_ppo(raw_env, None, TINY, num_envs=NUM_ENVS, total_steps=200, seed=0, num_epochs=2,
-                             progress_fn=rec), rec
+def driver_config(run_dir, **overrides):
+    """train.py's path: 3 brax epochs (eval every 120, checkpoints every 80 env steps) of 2 updates."""
+    return training.TrainConfig(algo=TINY, env=training.EnvSettings(obs="raw41", max_episode_steps=EPISODE),
+                                num_envs=NUM_ENVS, total_steps=200, checkpoint_every=80, eval_every=120, eval_envs=2,
+                                eval_episode_steps=(EPISODE,), progress=False, run_dir=str(run_dir), **overrides)
 
-    def transformed57():  # frame skip 2; stops after the second of three epochs
+
+def checkpointed_params(run_dir, steps):
+    with ocp.CheckpointManager((run_dir / "checkpoints").absolute()) as manager:
+        return training._restore(manager, steps, lambda: {"params": ppo.init_params(TINY, 41), "wall_s": 0.0})["params"]
+
+
+@pytest.fixture(scope="module")
+def runs(tmp_path_factory, compile_cache):
+    """The driver's run (raw41, then resumed) and brax's directly (transformed57, frame skip 2), in two
+    threads: XLA compiles each (~1 min) on one core, there are two. The resume hits the compile cache."""
+    def driver():
+        run_dir = tmp_path_factory.mktemp("ppo") / "run"
+        training.train(driver_config(run_dir))
+        first = training.read_metrics(run_dir)
+        seen = {}
+        real = ppo.train_ppo
+
+        def spy(*args, **kwargs):
+            seen.update(kwargs)
+            return real(*args, **kwargs)
+
+        with pytest.MonkeyPatch.context() as mp:
+            mp.setattr(ppo, "train_ppo", spy)
+            training.train(dataclasses.replace(driver_config(run_dir), resume=str(run_dir), run_dir=None,
+                                               total_steps=400))
+        return run_dir, first, seen
+
+    direct = ppo.train_ppo  # not the spy the other thread installs
+
+    def transformed57():  # stops after the second of three epochs
         env = make_env(obs="transformed57", frame_skip=2, max_episode_steps=EPISODE)
         rec = Recorder(stop_after=2)
-        return ppo.train_ppo(env, None, TINY, num_envs=NUM_ENVS, total_steps=360, seed=1, num_epochs=3,
+        return direct(env, None, TINY, num_envs=NUM_ENVS, total_steps=360, seed=1, num_epochs=3,
                              progress_fn=rec), rec
 
     with ThreadPoolExecutor(2) as pool:
-        futures = {"raw41": pool.submit(raw41), "transformed57": pool.submit(transformed57)}
+        futures = {"driver": pool.submit(driver), "transformed57": pool.submit(transformed57)}
         return {k: f.result() for k, f in futures.items()}
 
 
-def test_trains_on_raw41_with_metrics_and_no_nan(runs):
-    result, rec = runs["raw41"]
-    assert result.env_steps == 240  # 2 epochs of ceil(200 / 80) updates of 40 env steps
-    assert [step for step, _, _ in rec.calls] == [120, 240]
-    assert finite(result.params) and result.normalizer.mean.shape == (41,)
-    for _, metrics, params in rec.calls:
-        assert finite(params)
-        for key in ("perf/env_steps_per_s", "train/policy_loss", "train/v_loss", "train/entropy_loss",
-                    "train/total_loss"):
-            assert np.isfinite(metrics[key]), key
-    last = rec.calls[-1][1]  # 60 steps per env: the 20-step episodes ended (step limit, or a fall)
-    assert 0 < last["train/steps"] <= EPISODE and np.isfinite(last["train/distance_m"])
-    assert result.metrics == last
-    assert jax.tree.all(jax.tree.map(lambda a, b: bool(jnp.all(a == b)), result.params, rec.calls[-1][2]))
+def test_train_py_path_logs_evaluates_and_checkpoints_like_ddpg(runs):
+    run_dir, rows, _ = runs["driver"]
+    assert [r["env_steps"] for r in rows] == [80, 160, 240]  # 3 epochs of ceil(200 / 120) updates of 40 env steps
+    assert [r["env_steps"] for r in rows if f"eval/distance_m_{EPISODE}" in r] == [160, 240]
+    for r in rows:
+        for key in ("perf/env_steps_per_s", *(f"train/{k}" for k in ppo.LOSSES)):
+            assert np.isfinite(r[key]), key
+    assert 0 < rows[-1]["train/steps"] <= EPISODE and np.isfinite(rows[-1]["train/distance_m"])
+    assert 0 < rows[-1][f"eval/steps_{EPISODE}"] <= EPISODE
+    assert {"config.json", "policy.npz", "learning_curve.png", "tb"} <= {p.name for p in run_dir.iterdir()}
+
+
+def test_resume_warm_starts_from_the_last_checkpoint_and_continues_the_log(runs):
+    run_dir, first, seen = runs["driver"]
+    rows = training.read_metrics(run_dir)
+    assert rows[:3] == first and [r["env_steps"] for r in rows[3:]] == [320, 400]
+    assert rows[3]["wall_s"] > first[-1]["wall_s"]
+    assert sorted(int(p.name) for p in (run_dir / "checkpoints").iterdir()) == [240, 320, 400]
+    assert seen["total_steps"] == 160 and seen["seed"] == 240  # seed + env steps done
+    start = checkpointed_params(run_dir, 240)
+    assert finite(start) and jax.tree.structure(seen["restore_params"]) == jax.tree.structure(start)
+    jax.tree.map(np.testing.assert_array_equal, seen["restore_params"], start)
+
+
+def test_exported_policy_acts_as_brax_deterministic_policy_mapped_to_0_1(runs):
+    run_dir, _, _ = runs["driver"]
+    params = checkpointed_params(run_dir, 400)
+    policy = load_policy(run_dir / "policy.npz", obs_layout="raw41")
+    assert (policy.algo, policy.activation, policy.output, policy.env) == ("ppo", "tanh", "tanh01", ENV_SETTINGS)
+    assert policy.info["env_steps"] == 400 and len(policy.layers) == 3  # 2 hidden layers of 64 and the output
+    np.testing.assert_allclose(policy.obs_mean, params[0].mean, rtol=1e-6)
+    np.testing.assert_allclose(policy.obs_std, params[0].std, rtol=1e-6)
+
+    noise = jax.random.normal(jax.random.PRNGKey(5), (32, 41))  # around (and far from) what training saw
+    obs = params[0].mean + params[0].std * noise * jnp.linspace(0.1, 5.0, 32)[:, None]
+    brax_action, _ = ppo.make_inference(TINY, 41)(params, deterministic=True)(obs, jax.random.PRNGKey(0))
+    expected = (np.asarray(brax_action) + 1) / 2
+    np.testing.assert_allclose(policy(np.asarray(obs)), expected, atol=1e-5)
+    np.testing.assert_allclose(ppo.make_act(TINY, 41)(params, obs), expected, atol=1e-5)
 
 
 def test_trains_on_transformed57_with_frame_skip_and_stops_when_asked(runs):
     result, rec = runs["transformed57"]
     assert [step for step, _, _ in rec.calls] == [120, 240] and result.env_steps == 240  # not the third epoch
     assert finite(result.params) and result.normalizer.mean.shape == (57,)
+    for _, metrics, params in rec.calls:
+        assert finite(params)
     last = rec.calls[-1][1]
     assert 0 < last["train/steps"] <= EPISODE and last["train/steps"] % 2 == 0  # control steps, 2 per env step
     assert np.isfinite(last["train/distance_m"]) and np.isfinite(last["train/policy_loss"])
-
-
-def test_exported_policy_acts_as_brax_deterministic_policy_mapped_to_0_1(runs, tmp_path):
-    result, _ = runs["raw41"]
-    path = tmp_path / "policy.npz"
-    ppo.export_ppo_policy(path, result.params, TINY, ENV_SETTINGS, "raw41", info={"env_steps": result.env_steps})
-    policy = load_policy(path, obs_layout="raw41")
-    assert (policy.algo, policy.activation, policy.output, policy.env) == ("ppo", "tanh", "tanh01", ENV_SETTINGS)
-    assert policy.info == {"env_steps": 240} and len(policy.layers) == 3  # 2 hidden layers of 64 and the output
-    np.testing.assert_allclose(policy.obs_mean, result.normalizer.mean, rtol=1e-6)
-    np.testing.assert_allclose(policy.obs_std, result.normalizer.std, rtol=1e-6)
-
-    noise = jax.random.normal(jax.random.PRNGKey(5), (32, 41))  # around (and far from) what training saw
-    obs = result.normalizer.mean + result.normalizer.std * noise * jnp.linspace(0.1, 5.0, 32)[:, None]
-    brax_action, _ = result.make_policy(result.params, deterministic=True)(obs, jax.random.PRNGKey(0))
-    expected = (np.asarray(brax_action) + 1) / 2
-    np.testing.assert_allclose(policy(np.asarray(obs)), expected, atol=1e-5)
-    np.testing.assert_allclose(ppo.make_act(TINY, 41)(result.params, obs), expected, atol=1e-5)
+    assert result.metrics == last
+    assert jax.tree.all(jax.tree.map(lambda a, b: bool(jnp.all(a == b)), result.params, rec.calls[-1][2]))
 
 
 def test_export_without_normalization_writes_the_identity(tmp_path):

@@ -137,15 +137,6 @@ def test_config_errors_name_the_field():
 # -- the driver -----------------------------------------------------------------------------------
 
 @pytest.fixture(scope="session")
-def compile_cache(tmp_path_factory):
-    """A persistent XLA cache shared with subprocesses, so each program compiles once."""
-    path = tmp_path_factory.mktemp("xla_cache")
-    jax.config.update("jax_compilation_cache_dir", str(path))
-    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
-    return path
-
-
-@pytest.fixture(scope="session")
 def tiny_run(tmp_path_factory, compile_cache):
     run_dir = tmp_path_factory.mktemp("runs") / "tiny"
     return training.train(tiny_config(run_dir))
@@ -178,6 +169,23 @@ def test_exported_policy_runs_in_numpy_like_the_actor(tiny_run):
     obs = np.random.default_rng(0).normal(size=(6, 57)).astype(np.float32)
     expected = agent.policy(agent.policy_params(restored["state"].agent), jnp.asarray(obs))
     np.testing.assert_allclose(policy(obs), expected, atol=1e-5)
+
+
+def test_a_non_finite_loss_stops_the_run_before_its_checkpoint(tmp_path):
+    cfg = tiny_config(tmp_path, checkpoint_every=10, eval_every=10 ** 6)
+    manager, _ = training._checkpoints(cfg, tmp_path)
+    log = training.RunLog(tmp_path, ["perf/env_steps_per_s", "train/critic_loss"], None)
+    epochs = training._Epochs(cfg, tmp_path, log, manager, evaluate=None, steps=0, total=100, wall0=0.0)
+    try:
+        assert not epochs.after(10, {"perf/env_steps_per_s": 1.0, "train/critic_loss": 0.5}, None,
+                                lambda: {"x": jnp.ones(2)})
+        with pytest.raises(training.TrainingDiverged, match="at 20 env steps: train/critic_loss not finite.*at 10"):
+            epochs.after(20, {"perf/env_steps_per_s": 1.0, "train/critic_loss": float("nan")}, None,
+                         lambda: {"x": jnp.ones(2)})
+        assert manager.all_steps() == [10]
+    finally:
+        epochs.close()
+    assert [r["env_steps"] for r in training.read_metrics(tmp_path)] == [10, 20]
 
 
 def test_an_existing_run_dir_is_never_overwritten(tiny_run):
@@ -226,6 +234,7 @@ def test_resume_after_a_kill_gives_the_same_run(tiny_run, tmp_path, compile_cach
     (["env.obs=raw42"], "env.obs must be one of"),
     (["algo.gamma=1.5"], "algo.gamma must be in"),
     (["resume=/nonexistent/run"], "no checkpoints/ folder"),
+    (["algo=ppo", "num_envs=3"], "num_envs=3 must divide algo.batch_size * algo.num_minibatches"),
 ])
 def test_train_py_refuses_bad_input_naming_it(args, message):
     out = subprocess.run([sys.executable, "train.py", *args], cwd=ROOT, capture_output=True, text=True, timeout=120)
@@ -234,7 +243,8 @@ def test_train_py_refuses_bad_input_naming_it(args, message):
 
 
 @pytest.mark.parametrize("preset, kind", [("ddpg", ddpg.DDPGConfig), ("ddpg_report", ddpg.DDPGConfig),
-                                          ("naf", "NAFConfig"), ("naf_report", "NAFConfig")])
+                                          ("naf", "NAFConfig"), ("naf_report", "NAFConfig"),
+                                          ("ppo", "PPOConfig"), ("ppo_report", "PPOConfig")])
 def test_train_py_composes_each_preset_into_its_config(preset, kind):
     from hydra import compose, initialize
 

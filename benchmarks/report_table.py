@@ -1,0 +1,75 @@
+"""The report's results table, reproduced: distance in 500-step test episodes after 0.5M-8M env steps.
+
+    python benchmarks/report_table.py --out runs/report            # the six presets below
+    python benchmarks/report_table.py --out runs/report --run "algo=ppo num_envs=4096" --max-minutes 15
+
+Each ``--run`` (``python train.py`` overrides, see ``train_curves.py``) trains to the largest
+budget (or ``--max-minutes``), evaluated every ``--eval-every`` env steps (32 deterministic
+episodes of 500 and 1000 control steps on separate envs). A budget's cell is the first
+evaluation at or after it (epochs end on whole batches, so a few % later for PPO): 500-step
+distance (m) / steps survived, 1000-step distance, and the training wall time (s, compiling
+included). The report's numbers (its own runs, days of OpenSim) are printed beside them.
+``--out/results.json`` holds the cells.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+from train_curves import evaluations, train_run
+
+BUDGETS = (500_000, 1_000_000, 2_000_000, 4_000_000, 8_000_000)
+RUNS = ("algo=ddpg_report num_envs=1024", "algo=ddpg num_envs=1024", "algo=naf_report num_envs=1024",
+        "algo=naf num_envs=1024", "algo=ppo_report num_envs=1024", "algo=ppo num_envs=4096")
+REPORT = {  # 500-step test episodes, m, by env steps ("<0": below zero)
+    "DDPG (state transform)": dict(zip(BUDGETS, (0.37, 2.84, 4.93, 7.34))),
+    "PPO": dict(zip(BUDGETS, ("<0", "<0", 0.99, 1.29, 1.07))),
+    "NAF": dict(zip(BUDGETS, (0.421, 0.561))),
+}
+
+
+def cells(run_dir: Path, budgets) -> list[dict | None]:
+    evals = evaluations(run_dir)
+    out = []
+    for b in budgets:
+        r = next((r for r in evals if r["env_steps"] >= b), None)
+        out.append(None if r is None else {"env_steps": int(r["env_steps"]), "wall_s": r["wall_s"],
+                                           "distance_500": r["eval/distance_m_500"], "steps_500": r["eval/steps_500"],
+                                           "distance_1000": r["eval/distance_m_1000"]})
+    return out
+
+
+def fmt(c: dict | None) -> str:
+    if c is None:
+        return "not reached"
+    return f"{c['distance_500']:.2f} / {c['steps_500']:.0f} ({c['distance_1000']:.2f}) at {c['wall_s']:.0f} s"
+
+
+def main():
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--out", type=Path, required=True)
+    p.add_argument("--run", action="append", help="train.py overrides (default: the six presets)")
+    p.add_argument("--budgets", type=int, nargs="+", default=list(BUDGETS))
+    p.add_argument("--eval-every", type=int, default=500_000)
+    p.add_argument("--max-minutes", type=float, default=None, help="stop each run after this much wall time")
+    args = p.parse_args()
+    args.out.mkdir(parents=True, exist_ok=True)
+    header = " | ".join(f"{b / 1e6:g}M" for b in args.budgets)
+    print(f"| run | {header} |\n|---|{'---|' * len(args.budgets)}")
+    for name, numbers in REPORT.items():
+        print(f"| report: {name} | " + " | ".join(str(numbers.get(b, "")) for b in args.budgets) + " |")
+    results = {}
+    for overrides in args.run or RUNS:
+        settings = dict(total_steps=max(args.budgets), eval_every=args.eval_every, checkpoint_every=max(args.budgets),
+                        eval_episode_steps="[500,1000]")
+        if args.max_minutes is not None:
+            settings["max_minutes"] = args.max_minutes
+        results[overrides] = cells(train_run(overrides, args.out, **settings), args.budgets)
+        (args.out / "results.json").write_text(json.dumps(results, indent=2))
+        print(f"| {overrides} | " + " | ".join(fmt(c) for c in results[overrides]) + " |", flush=True)
+
+
+if __name__ == "__main__":
+    main()
