@@ -22,6 +22,7 @@ import jax.numpy as jnp
 import optax
 from flax import struct
 
+from l2r_jax import parallel
 from l2r_jax.networks import MLP, Critic
 from l2r_jax.offpolicy import OffPolicyConfig
 from l2r_jax.replay import Transition
@@ -65,13 +66,14 @@ class DDPGState:
 
 
 class DDPG:
-    def __init__(self, cfg: DDPGConfig, obs_size: int, action_size: int):
+    def __init__(self, cfg: DDPGConfig, obs_size: int, action_size: int, axis_name: str | None = None):
+        """``axis_name``: average gradients over that device axis (``l2r_jax.parallel``)."""
         self.cfg = cfg
         self.obs_size, self.action_size = obs_size, action_size
         self.actor = MLP(cfg.actor_hidden, action_size, output="sigmoid", layer_norm=cfg.layer_norm)
         self.critic = Critic(cfg.critic_hidden, layer_norm=cfg.layer_norm)
-        self.actor_optimizer = optax.adam(cfg.actor_lr)
-        self.critic_optimizer = optax.adam(cfg.critic_lr)
+        self.actor_optimizer = parallel.optimizer(optax.adam(cfg.actor_lr), axis_name)
+        self.critic_optimizer = parallel.optimizer(optax.adam(cfg.critic_lr), axis_name)
 
     def init(self, key: jax.Array) -> DDPGState:
         key_actor, key_critic = jax.random.split(key)

@@ -30,6 +30,7 @@ import numpy as np
 import optax
 from flax import struct
 
+from l2r_jax import parallel
 from l2r_jax.networks import MLP
 from l2r_jax.offpolicy import OffPolicyConfig
 from l2r_jax.replay import Transition
@@ -93,14 +94,15 @@ class NAFState:
 
 
 class NAF:
-    def __init__(self, cfg: NAFConfig, obs_size: int, action_size: int):
+    def __init__(self, cfg: NAFConfig, obs_size: int, action_size: int, axis_name: str | None = None):
+        """``axis_name``: average gradients over that device axis (``l2r_jax.parallel``)."""
         self.cfg = cfg
         self.obs_size, self.action_size = obs_size, action_size
         n = action_size
         self.value = MLP(cfg.value_hidden, 1, layer_norm=cfg.layer_norm)
         self.mu = MLP(cfg.action_hidden, n, output="sigmoid", layer_norm=cfg.layer_norm)
         self.l = MLP(cfg.l_hidden, n * (n + 1) // 2, layer_norm=cfg.layer_norm)
-        self.optimizer = optax.adam(cfg.lr)
+        self.optimizer = parallel.optimizer(optax.adam(cfg.lr), axis_name)
 
     def init(self, key: jax.Array) -> NAFState:
         key_v, key_mu, key_l = jax.random.split(key, 3)

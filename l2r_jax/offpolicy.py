@@ -6,7 +6,8 @@ transitions into the on-device replay buffer, then runs ``updates_per_step`` gra
 of the agent on sampled (optionally mirrored) batches. ``make_epoch`` scans ``steps_per_epoch``
 such steps in one jitted call with the state donated. Everything the run needs to continue
 exactly (networks, optimizers, buffer, normalizer, env states, noise, key, counters) is one
-pytree, ``OffPolicyState``, which is what checkpoints save.
+pytree, ``OffPolicyState``, which is what checkpoints save. On several devices (``mesh``) the
+state is stacked, one slice per device, and the epoch data-parallel (``l2r_jax.parallel``).
 
 An agent (``l2r_jax.ddpg.DDPG``, ``l2r_jax.naf.NAF``) supplies ``init(key)``,
 ``policy(params, obs)`` (deterministic actions in [0, 1] from normalized observations),
@@ -20,11 +21,12 @@ from typing import Any, Protocol
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 from brax.envs.base import Env
 from flax import struct
 
 from l2r_jax import normalizer as norm_lib
-from l2r_jax import replay
+from l2r_jax import parallel, replay
 from l2r_jax.transform import mirror_action, mirror_observation
 
 
@@ -95,8 +97,13 @@ def _perturb(params, key, std):
     return jax.tree_util.tree_unflatten(tree, out)
 
 
-def init(cfg: OffPolicyConfig, env: Env, agent: Agent, num_envs: int, key: jax.Array) -> OffPolicyState:
+def init(cfg: OffPolicyConfig, env: Env, agent: Agent, num_envs: int, key: jax.Array,
+         device_index: jax.Array | None = None) -> OffPolicyState:
+    """The state of a new run. ``device_index`` (data parallelism): the same networks from
+    ``key``, but that device's own envs, noise and keys."""
     key, key_agent, key_env = jax.random.split(key, 3)
+    if device_index is not None:
+        key, key_env = jax.random.fold_in(key, device_index), jax.random.fold_in(key_env, device_index)
     env_state = jax.vmap(env.reset)(jax.random.split(key_env, num_envs))
     agent_state = agent.init(key_agent)
     obs_size, action_size = env.observation_size, env.action_size
@@ -112,13 +119,27 @@ def init(cfg: OffPolicyConfig, env: Env, agent: Agent, num_envs: int, key: jax.A
     return jax.tree.map(jnp.copy, state)  # distinct buffers (targets start as the online nets): donatable
 
 
+def init_stacked(cfg: OffPolicyConfig, env: Env, agent: Agent, num_envs: int, key: jax.Array,
+                 mesh) -> OffPolicyState:
+    """``init`` for each device of ``mesh``, stacked on a leading axis and sharded over it;
+    ``cfg`` and ``num_envs`` are the whole run's (each device gets 1 / n of them)."""
+    n = mesh.size
+    if num_envs % n:
+        raise ValueError(f"num_envs={num_envs} must be a multiple of the {n} devices")
+    local = parallel.per_device(cfg, n)
+    make = jax.vmap(lambda i: init(local, env, agent, num_envs // n, key, device_index=i))
+    return jax.jit(make, out_shardings=parallel.stacked_sharding(mesh))(np.arange(n))  # host data: any process
+
+
 def normalized(cfg: OffPolicyConfig, normalizer: norm_lib.Normalizer, obs: jax.Array) -> jax.Array:
     """What the networks see: ``obs`` normalized when ``cfg.normalize_obs``, else as is."""
     return norm_lib.apply(normalizer if cfg.normalize_obs else None, obs)
 
 
-def make_step(cfg: OffPolicyConfig, env: Env, agent: Agent, obs_layout: str):
-    """The pure training step: (state, None) -> (state, per-step metrics)."""
+def make_step(cfg: OffPolicyConfig, env: Env, agent: Agent, obs_layout: str,
+              across: parallel.Collectives = parallel.Collectives()):
+    """The pure training step: (state, None) -> (state, per-step metrics). With ``across``
+    (inside ``shard_map``), one device's share: ``cfg`` is ``parallel.per_device``'s."""
     step_env = jax.vmap(env.step)
 
     def update_agent(agent_state, buffer, normalizer, key):
@@ -143,8 +164,8 @@ def make_step(cfg: OffPolicyConfig, env: Env, agent: Agent, obs_layout: str):
         # Parameter-space noise: re-perturb every interval, adapting the std to the target distance.
         behaviour, noise_std = state.behaviour_params, state.param_noise_std
         if cfg.param_noise_std > 0:
-            distance = jnp.sqrt(jnp.mean((agent.policy(params, obs_n) - agent.policy(behaviour, obs_n)) ** 2))
-            resample = state.env_steps // env_state.obs.shape[0] % cfg.param_noise_interval == 0
+            distance = jnp.sqrt(across.mean(jnp.mean((agent.policy(params, obs_n) - agent.policy(behaviour, obs_n)) ** 2)))
+            resample = state.env_steps // (env_state.obs.shape[0] * across.num_devices) % cfg.param_noise_interval == 0
             adapted = jnp.where(distance > cfg.param_noise_target, noise_std / 1.01, noise_std * 1.01)
             noise_std = jnp.where(resample, adapted, noise_std)
             behaviour = jax.tree.map(lambda new, old: jnp.where(resample, new, old),
@@ -160,7 +181,7 @@ def make_step(cfg: OffPolicyConfig, env: Env, agent: Agent, obs_layout: str):
             obs=obs, action=action, reward=cfg.reward_scale * nxt.reward,
             discount=cfg.gamma * (1.0 - done * (1.0 - truncation)), next_obs=nxt.info["terminal_obs"])
         buffer = replay.insert(state.buffer, transition)
-        normalizer = norm_lib.update(state.normalizer, obs) if cfg.normalize_obs else state.normalizer
+        normalizer = norm_lib.update(state.normalizer, across.gather(obs)) if cfg.normalize_obs else state.normalizer
 
         ready = buffer.size >= jnp.maximum(cfg.learning_starts, 1)
         updated, losses = update_agent(state.agent, buffer, normalizer, key_update)
@@ -179,19 +200,34 @@ def make_step(cfg: OffPolicyConfig, env: Env, agent: Agent, obs_layout: str):
             agent=agent_state, buffer=buffer, normalizer=normalizer, env_state=nxt,
             ou=jnp.where(ended[:, None], cfg.ou_mu, ou), behaviour_params=behaviour, param_noise_std=noise_std,
             episode_distance=jnp.where(ended, 0.0, distance), episode_steps=jnp.where(ended, 0, steps),
-            key=key, env_steps=state.env_steps + obs.shape[0])
+            key=key, env_steps=state.env_steps + obs.shape[0] * across.num_devices)
         return new, metrics
 
     return step
 
 
-def make_epoch(cfg: OffPolicyConfig, env: Env, agent: Agent, obs_layout: str, steps_per_epoch: int):
-    """Jitted ``epoch(state) -> (state, metrics summed or averaged over the epoch)``, state donated."""
-    step = make_step(cfg, env, agent, obs_layout)
+def make_epoch(cfg: OffPolicyConfig, env: Env, agent: Agent, obs_layout: str, steps_per_epoch: int, mesh=None):
+    """Jitted ``epoch(state) -> (state, metrics summed or averaged over the epoch and the
+    devices)``, state donated. With ``mesh``: over ``init_stacked``'s state, ``agent`` built
+    with ``axis_name=parallel.AXIS``."""
     sums = ("episodes", "episode_distance_sum", "episode_steps_sum")
+    if mesh is None:
+        step, across = make_step(cfg, env, agent, obs_layout), parallel.Collectives()
+    else:
+        across = parallel.Collectives(parallel.AXIS, mesh.size)
+        step = make_step(parallel.per_device(cfg, mesh.size), env, agent, obs_layout, across)
 
     def epoch(state):
         state, metrics = jax.lax.scan(step, state, None, length=steps_per_epoch)
-        return state, {k: v.sum() if k in sums else v.mean() for k, v in metrics.items()}
+        return state, {k: across.sum(v.sum()) if k in sums else across.mean(v.mean()) for k, v in metrics.items()}
 
-    return jax.jit(epoch, donate_argnums=0)
+    if mesh is None:
+        return jax.jit(epoch, donate_argnums=0)
+
+    def per_device(stacked):  # this device's slice, [1, ...]
+        state, metrics = epoch(jax.tree.map(lambda x: x[0], stacked))
+        return jax.tree.map(lambda x: x[None], state), metrics
+
+    spec = parallel.stacked_sharding(mesh).spec  # check_vma off: envs return constants (a bandit's done)
+    return jax.jit(jax.shard_map(per_device, mesh=mesh, in_specs=spec, out_specs=(spec, jax.sharding.PartitionSpec()),
+                                 check_vma=False), donate_argnums=0)

@@ -31,10 +31,15 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from l2r_jax import ddpg, naf, offpolicy, ppo
+from l2r_jax import ddpg, naf, offpolicy, parallel, ppo
 from l2r_jax.evaluate import EPISODE_STEPS, eval_metric_names, make_evaluate
 from l2r_jax.transform import OBS_LAYOUTS
 from l2r_jax.wrappers import make_env
+
+
+def _leader() -> bool:
+    """Process 0: the one that writes the run's files when training across processes."""
+    return jax.process_index() == 0
 
 
 class RunDirError(ValueError):
@@ -64,6 +69,23 @@ class EnvSettings:
 
 
 @dataclasses.dataclass(frozen=True)
+class DistributedSettings:
+    """Several hosts, one process each (``jax.distributed.initialize``; README: Several GPUs)."""
+
+    coordinator_address: str | None = None  # host:port of process 0, the same for every process
+    num_processes: int = 1
+    process_id: int = 0
+
+    def __post_init__(self):
+        if self.num_processes < 1 or not 0 <= self.process_id < self.num_processes:
+            raise ValueError(f"distributed.process_id={self.process_id} must be in [0, distributed.num_processes="
+                             f"{self.num_processes})")
+        if self.num_processes > 1 and not self.coordinator_address:
+            raise ValueError("distributed.coordinator_address (host:port of process 0) is needed with "
+                             f"distributed.num_processes={self.num_processes}")
+
+
+@dataclasses.dataclass(frozen=True)
 class TrainConfig:
     algo: Any = dataclasses.field(default_factory=lambda: ddpg.PRESETS["ddpg_report"])  # an algorithm's config
     env: EnvSettings = dataclasses.field(default_factory=EnvSettings)
@@ -79,16 +101,30 @@ class TrainConfig:
     eval_seed: int = 12345
     eval_episode_steps: tuple[int, ...] = EPISODE_STEPS  # control steps per evaluation episode
     max_minutes: float | None = None  # also stop (checkpoint, export) after this much training wall time
+    num_devices: int = 0  # devices to train on, data-parallel (l2r_jax.parallel); 0: every visible one
+    distributed: DistributedSettings = dataclasses.field(default_factory=DistributedSettings)
     progress: bool = True  # progress bar on stderr
 
     def __post_init__(self):
         for name in ("num_envs", "total_steps", "steps_per_epoch", "checkpoint_every", "eval_every", "eval_envs"):
             if getattr(self, name) < 1:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
+        if self.num_devices < 0:
+            raise ValueError(f"num_devices must be >= 0 (0: all visible), got {self.num_devices}")
+        if self.distributed.num_processes > 1:
+            if self.run_dir is None and self.resume is None:
+                raise ValueError("run_dir must be given (the same shared folder) when training across processes")
+            if isinstance(self.algo, ppo.PPOConfig):
+                raise ValueError("algo=ppo across processes is not supported: brax 0.14.2 calls back (logging, "
+                                 "checkpoints) on process 0 only; use one host (all its GPUs)")
         if isinstance(self.algo, ppo.PPOConfig):
             self.algo.check_num_envs(self.num_envs)
         if self.resume is not None and self.run_dir is not None and Path(self.run_dir) != Path(self.resume):
             raise ValueError(f"resume={self.resume} continues that run in place; run_dir={self.run_dir} differs")
+
+    def devices(self) -> int:
+        """The number of devices the run uses (``num_devices``, or all visible ones)."""
+        return self.num_devices or jax.device_count()
 
     @property
     def steps_per_call(self) -> int:
@@ -122,6 +158,9 @@ class RunLog:
     def __init__(self, run_dir: Path, columns: list[str], resume_step: int | None):
         from tensorboardX import SummaryWriter
 
+        self.active = _leader()
+        if not self.active:
+            return
         self.path = run_dir / "metrics.csv"
         self.columns = ["env_steps", "wall_s", *columns]
         rows = []
@@ -136,6 +175,8 @@ class RunLog:
         self.tb = SummaryWriter(str(run_dir / "tb"), purge_step=resume_step)
 
     def write(self, env_steps: int, wall_s: float, metrics: dict[str, float]):
+        if not self.active:
+            return
         row = {"env_steps": env_steps, "wall_s": f"{wall_s:.3f}", **{k: f"{v:.6g}" for k, v in metrics.items()}}
         with self.path.open("a", newline="") as f:
             csv.DictWriter(f, self.columns).writerow({k: row.get(k, "") for k in self.columns})
@@ -144,7 +185,8 @@ class RunLog:
         self.tb.flush()
 
     def close(self):
-        self.tb.close()
+        if self.active:
+            self.tb.close()
 
 
 def read_metrics(run_dir: str | Path) -> list[dict[str, float]]:
@@ -154,13 +196,23 @@ def read_metrics(run_dir: str | Path) -> list[dict[str, float]]:
 
 
 def prepare_run_dir(cfg: TrainConfig, name: str) -> Path:
+    """The run's folder, checked (``_prepare_run_dir``) by process 0 while the others wait."""
+    from jax.experimental import multihost_utils
+
+    run_dir = _prepare_run_dir(cfg, name) if _leader() else Path(cfg.resume or cfg.run_dir)
+    multihost_utils.sync_global_devices("l2r_jax run_dir")
+    return run_dir
+
+
+def _prepare_run_dir(cfg: TrainConfig, name: str) -> Path:
     if cfg.resume is not None:
         run_dir = Path(cfg.resume)
         if not (run_dir / "checkpoints").is_dir():
             raise RunDirError(f"resume={cfg.resume}: no checkpoints/ folder there to resume from")
-        saved = json.loads((run_dir / "config.json").read_text())
-        mine = _jsonable(cfg)
-        changed = [k for k in ("algo", "env", "num_envs", "steps_per_epoch", "seed") if saved.get(k) != mine.get(k)]
+        saved = {"devices": 1, **json.loads((run_dir / "config.json").read_text())}  # older runs: one device
+        mine = {**_jsonable(cfg), "devices": cfg.devices()}
+        changed = [k for k in ("algo", "env", "num_envs", "steps_per_epoch", "seed", "devices")
+                   if saved.get(k) != mine.get(k)]
         if changed:
             raise RunDirError(f"resume={cfg.resume}: {', '.join(changed)} differ from the run's config.json; "
                              "only total_steps, intervals and progress may change on resume")
@@ -170,7 +222,7 @@ def prepare_run_dir(cfg: TrainConfig, name: str) -> Path:
         raise RunDirError(f"run_dir {run_dir} already holds files; pass resume={run_dir} to continue that run, "
                               "or choose another run_dir")
     run_dir.mkdir(parents=True, exist_ok=True)
-    (run_dir / "config.json").write_text(json.dumps(_jsonable(cfg), indent=2))
+    (run_dir / "config.json").write_text(json.dumps({**_jsonable(cfg), "devices": cfg.devices()}, indent=2))
     return run_dir
 
 
@@ -180,12 +232,12 @@ def _env(cfg: TrainConfig, auto_reset: bool):
                     quirks_2017=e.quirks_2017, max_episode_steps=e.max_episode_steps, auto_reset=auto_reset)
 
 
-def export_policy(path: Path, cfg: TrainConfig, agent, state: offpolicy.OffPolicyState, info: dict):
+def export_policy(path: Path, cfg: TrainConfig, agent, agent_state, normalizer, info: dict):
+    """DDPG's or NAF's policy network and observation normalizer as ``l2r_jax.policy``'s file."""
     from l2r_jax.policy import flax_mlp_layers, save_policy
 
-    layers, norms = flax_mlp_layers(jax.device_get(agent.policy_params(state.agent)))
-    mean, std = (np.asarray(state.normalizer.mean), np.asarray(state.normalizer.std)) if cfg.algo.normalize_obs \
-        else (None, None)
+    layers, norms = flax_mlp_layers(jax.device_get(agent.policy_params(agent_state)))
+    mean, std = (np.asarray(normalizer.mean), np.asarray(normalizer.std)) if cfg.algo.normalize_obs else (None, None)
     env = _jsonable(cfg.env)
     save_policy(path, layers, layer_norms=norms, algo=algorithm_name(cfg.algo), obs_layout=cfg.env.obs,
                 activation="relu", output="sigmoid", env=env, obs_mean=mean, obs_std=std, info=info)
@@ -294,7 +346,7 @@ class _Epochs:
                                    f"(metrics.csv has the row); " + (f"the last checkpoint is at {kept:,}" if kept
                                                                      else "no checkpoint was written"))
         if _due(before, steps, cfg.checkpoint_every) or last:
-            _save(self.manager, steps, {**checkpoint(), "wall_s": jnp.asarray(wall)})
+            _save(self.manager, steps, {**checkpoint(), "wall_s": np.asarray(wall, np.float32)})
         self.distance = row.get("train/distance_m", self.distance)
         self.bar.update(steps - before)
         self.bar.set_postfix_str(f"{row['perf/env_steps_per_s']:,.0f} env steps/s, distance {self.distance:.2f} m")
@@ -312,42 +364,53 @@ def _export_info(run_dir: Path, steps: int) -> dict:
     return {"env_steps": steps, **{k: v for k, v in final.items() if k.startswith("eval/")}}
 
 
+
 def _make_evaluate(cfg: TrainConfig, eval_env, act):
     return make_evaluate(eval_env, act, cfg.eval_envs, cfg.eval_seed, cfg.env.frame_skip,
                          tuple(cfg.eval_episode_steps))
 
 
 def train(cfg: TrainConfig) -> Path:
-    """Run (or resume) a training run; returns its run_dir."""
+    """Run (or resume) a training run; returns its run_dir. Across processes every process
+    calls this; process 0 writes the log, the policy and the plot."""
+    parallel.initialize(cfg.distributed)
     name = algorithm_name(cfg.algo)
     run_dir = prepare_run_dir(cfg, name)
     (_train_ppo if name == "ppo" else _train_offpolicy)(cfg, run_dir)
-    plot_learning_curve(run_dir)
+    if _leader():
+        plot_learning_curve(run_dir)
     return run_dir
 
 
 def _train_offpolicy(cfg: TrainConfig, run_dir: Path):
     """DDPG or NAF: ``steps_per_epoch`` batched env steps per jitted call; exact resume."""
     env, eval_env = _env(cfg, auto_reset=True), _env(cfg, auto_reset=False)
-    agent = ALGORITHMS[algorithm_name(cfg.algo)][1](cfg.algo, env.observation_size, env.action_size)
-    epoch = offpolicy.make_epoch(cfg.algo, env, agent, cfg.env.obs, cfg.steps_per_epoch)
+    mesh = parallel.make_mesh(cfg.devices())
+    agent = ALGORITHMS[algorithm_name(cfg.algo)][1](cfg.algo, env.observation_size, env.action_size,
+                                                   axis_name=None if mesh is None else parallel.AXIS)
+    epoch = offpolicy.make_epoch(cfg.algo, env, agent, cfg.env.obs, cfg.steps_per_epoch, mesh)
+    one = (lambda tree: tree) if mesh is None else parallel.replica  # the networks of one replica
 
     def act(params, obs):
         agent_params, normalizer = params
         return agent.policy(agent_params, offpolicy.normalized(cfg.algo, normalizer, obs))
 
     evaluate = _make_evaluate(cfg, eval_env, act)
-    init = lambda: {"state": offpolicy.init(cfg.algo, env, agent, cfg.num_envs, jax.random.PRNGKey(cfg.seed)),
-                    "wall_s": jnp.zeros(())}
+    key = jax.random.PRNGKey(cfg.seed)
+    if mesh is None:
+        init = lambda: {"state": offpolicy.init(cfg.algo, env, agent, cfg.num_envs, key), "wall_s": jnp.zeros(())}
+    else:
+        init = lambda: {"state": offpolicy.init_stacked(cfg.algo, env, agent, cfg.num_envs, key, mesh),
+                        "wall_s": jnp.zeros(())}
     manager, resume_step = _checkpoints(cfg, run_dir)
-    ckpt = _restore(manager, resume_step, init) if resume_step is not None else jax.jit(init)()
+    ckpt = _restore(manager, resume_step, init) if resume_step is not None else (init() if mesh else jax.jit(init)())
     state = ckpt["state"]
     metric_names = sorted(jax.eval_shape(epoch, state)[1])
     log = RunLog(run_dir, ["perf/env_steps_per_s", "train/episodes", "train/distance_m", "train/steps",
                            *[k for k in metric_names if k.startswith("train/")],
                            *eval_metric_names(cfg.eval_episode_steps)], resume_step)
     total = math.ceil(cfg.total_steps / cfg.steps_per_call) * cfg.steps_per_call
-    run = _Epochs(cfg, run_dir, log, manager, evaluate, int(state.env_steps), total, float(ckpt["wall_s"]))
+    run = _Epochs(cfg, run_dir, log, manager, evaluate, int(one(state.env_steps)), total, float(ckpt["wall_s"]))
     try:
         over = run.done()
         while not over:
@@ -359,11 +422,13 @@ def _train_offpolicy(cfg: TrainConfig, run_dir: Path):
             if m["episodes"] > 0:
                 row["train/distance_m"] = float(m["episode_distance_sum"] / m["episodes"])
                 row["train/steps"] = float(m["episode_steps_sum"] / m["episodes"]) * cfg.env.frame_skip
-            over = run.after(int(state.env_steps), row, (agent.policy_params(state.agent), state.normalizer),
-                             lambda: {"state": state})
+            over = run.after(int(one(state.env_steps)), row, (agent.policy_params(one(state.agent)),
+                                                               one(state.normalizer)), lambda: {"state": state})
     finally:
         run.close()
-    export_policy(run_dir / "policy.npz", cfg, agent, state, info=_export_info(run_dir, run.steps))
+    if _leader():
+        export_policy(run_dir / "policy.npz", cfg, agent, one(state.agent), one(state.normalizer),
+                      info=_export_info(run_dir, run.steps))
 
 
 def _train_ppo(cfg: TrainConfig, run_dir: Path):
@@ -401,7 +466,8 @@ def _train_ppo(cfg: TrainConfig, run_dir: Path):
         if not run.done():
             params = ppo.train_ppo(env, None, cfg.algo, num_envs=cfg.num_envs, total_steps=remaining,
                                    seed=(cfg.seed + start) % 2 ** 31, num_epochs=num_epochs, progress_fn=progress,
-                                   num_eval_envs=cfg.eval_envs, restore_params=params).params
+                                   num_eval_envs=cfg.eval_envs, restore_params=params,
+                                   max_devices=cfg.devices()).params
     finally:
         run.close()
     ppo.export_ppo_policy(run_dir / "policy.npz", params, cfg.algo, _jsonable(cfg.env), cfg.env.obs,
@@ -411,5 +477,5 @@ def _train_ppo(cfg: TrainConfig, run_dir: Path):
 def _progress(cfg: TrainConfig, total: int, done: int):
     from tqdm import tqdm
 
-    return tqdm(total=total, initial=done, unit="step", unit_scale=True, disable=not cfg.progress,
+    return tqdm(total=total, initial=done, unit="step", unit_scale=True, disable=not cfg.progress or not _leader(),
                 dynamic_ncols=True, desc="env steps")

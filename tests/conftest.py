@@ -1,5 +1,8 @@
 """Shared, session-scoped environments and compiled functions (JAX compiles slowly on CPU)."""
 
+import os
+from types import SimpleNamespace
+
 import jax
 import jax.numpy as jnp
 import pytest
@@ -9,6 +12,8 @@ import l2r_jax
 from l2r_jax import original
 
 NUM_ENVS = 8
+# tests/multidevice needs several devices, fixed when JAX starts: test_parallel.py runs it in a subprocess.
+collect_ignore = [] if os.environ.get("L2R_MULTIDEVICE") else ["multidevice"]
 
 
 class Compiled:
@@ -71,22 +76,27 @@ def zeros_action(n=NUM_ENVS):
 
 
 class Bandit(Env):
-    """One-step episodes: observation (1, 1, 1), reward -sum((a - 0.7)^2). A problem with a
-    known answer (the best action is 0.7) for the off-policy loop, without MJX."""
+    """One-step episodes: observation all ones, reward -sum((a - 0.7)^2). A problem with a
+    known answer (the best action is 0.7) for the training loops, without MJX; ``config`` and
+    ``dt`` as ``RunEnv``'s, so that the driver and brax accept it in its place."""
+
+    backend = "none"
+    dt = 0.01  # s, one control step
+    observation_size = 3
+    action_size = 2
+
+    def __init__(self, observation_size=3, action_size=2, auto_reset=True):
+        self.observation_size, self.action_size = observation_size, action_size
+        self.config = SimpleNamespace(auto_reset=auto_reset, max_episode_steps=1)
 
     def reset(self, rng):
         del rng
-        zero = jnp.zeros(())
-        return State(None, jnp.ones(3), zero, zero, {"reward/progress": zero},
-                     {"truncation": zero, "terminal_obs": jnp.ones(3)})
+        zero, obs = jnp.zeros(()), jnp.ones(self.observation_size)
+        return State(None, obs, zero, zero, {"reward/progress": zero}, {"truncation": zero, "terminal_obs": obs})
 
     def step(self, state, action):
         r = -jnp.sum((action - 0.7) ** 2)
         return state.replace(reward=r, done=jnp.ones(()), metrics={"reward/progress": r})
-
-    observation_size = 3
-    action_size = 2
-    backend = "none"
 
 
 @pytest.fixture(scope="session")
