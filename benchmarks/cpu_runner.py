@@ -1,6 +1,6 @@
 """Control steps/s of the CPU runner (``l2r_jax.run``) on one core, policy forward included.
 
-    python benchmarks/cpu_runner.py [--seconds 3] [--core 0] [--json out.json]
+    python benchmarks/cpu_runner.py [--seconds 3] [--repeats 3] [--core 0] [--json out.json]
 
 Runs ``run_episode`` (C MuJoCo ``CpuRunEnv`` + observation layout + numpy MLP, resets included)
 with a random policy for each configuration, without and with video rendering, against the
@@ -49,7 +49,7 @@ def random_policy(path, obs_layout: str, difficulty: int, max_obstacles: int, fr
 
 
 def rate(policy, seconds: float, video: str | None = None) -> dict:
-    """Control steps/s of back-to-back episodes (seeds 0, 1, ...) for about ``seconds``."""
+    """Control steps/s of back-to-back episodes (seeds 0, 1, ...) for about ``seconds``, one env."""
     env = make_env(policy)
     steps = episodes = frames = 0
     t0 = time.perf_counter()
@@ -67,12 +67,16 @@ def rate(policy, seconds: float, video: str | None = None) -> dict:
             "mean_episode_steps": steps / episodes, "frames": frames}
 
 
-def _us(fn, n: int) -> float:
+def _us(fn, n: int, repeats: int = 5) -> float:
+    """Best of ``repeats`` means over ``n`` calls (us)."""
     fn()
-    t = time.perf_counter()
-    for _ in range(n):
-        fn()
-    return (time.perf_counter() - t) / n * 1e6
+    best = float("inf")
+    for _ in range(repeats):
+        t = time.perf_counter()
+        for _ in range(n):
+            fn()
+        best = min(best, (time.perf_counter() - t) / n)
+    return best * 1e6
 
 
 def profile(policy, n: int = 2000) -> list[tuple[str, float]]:
@@ -91,8 +95,8 @@ def profile(policy, n: int = 2000) -> list[tuple[str, float]]:
 
     copy_only = _us(lambda: mujoco.mj_copyData(d, m, env.data), n)
     mj_step = max(_us(physics, n) - copy_only, 0.0)
-    ligaments = _us(lambda: mdl.ligament_torques(np, env.data.qpos[lay.qpos[3:]], env.data.qvel[lay.qvel[3:]],
-                                                 lay.ligament_params), n)
+    torques = mdl.ligament_reader(lay)
+    ligaments = _us(lambda: torques(env.data), n)
     refresh = _us(lambda: (mujoco.mj_kinematics(m, env.data), mujoco.mj_comPos(m, env.data),
                            mujoco.mj_comVel(m, env.data)), n)
     observe = _us(env._observe, n)
@@ -111,7 +115,7 @@ def profile(policy, n: int = 2000) -> list[tuple[str, float]]:
     whole = _us(one_step, n // 4) - copy_only
     return [
         (f"mj_step x {k} substeps", k * mj_step),
-        (f"ligament torques (numpy) x {k + 1} (substeps + reward)", (k + 1) * ligaments),
+        (f"ligament torques (Python floats) x {k + 1} (substeps + reward)", (k + 1) * ligaments),
         ("kinematics refresh (mj_kinematics, mj_comPos, mj_comVel)", refresh),
         ("observation (41, numpy)", observe),
         ("CpuRunEnv.step in all", whole),
@@ -122,7 +126,8 @@ def profile(policy, n: int = 2000) -> list[tuple[str, float]]:
 
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--seconds", type=float, default=3.0, help="per configuration")
+    p.add_argument("--seconds", type=float, default=3.0, help="per configuration and repeat")
+    p.add_argument("--repeats", type=int, default=3, help="keep the fastest of these runs (other load only slows)")
     p.add_argument("--core", type=int, default=None, help="CPU core to pin to (default: the first allowed)")
     p.add_argument("--json", help="also write the rows here")
     args = p.parse_args(argv)
@@ -133,6 +138,7 @@ def main(argv=None) -> int:
         core = None
     configs = [  # (label, layout, difficulty, max_obstacles, frame_skip, video)
         ("raw41, difficulty 0", "raw41", 0, 3, 1, False),
+        ("raw41, difficulty 0, frame skip 4", "raw41", 0, 3, 4, False),
         ("raw41, difficulty 2, 10 obstacles", "raw41", 2, 10, 1, False),
         ("transformed57, difficulty 2, 10 obstacles", "transformed57", 2, 10, 1, False),
         ("transformed57, difficulty 2, 10 obstacles, frame skip 4", "transformed57", 2, 10, 4, False),
@@ -149,7 +155,8 @@ def main(argv=None) -> int:
             if video and (why := render.probe()) is not None:
                 print(f"| {label} | skipped: {why} | | |")
                 continue
-            r = rate(policy, args.seconds, str(Path(tmp) / "video.mp4") if video else None)
+            r = max((rate(policy, args.seconds, str(Path(tmp) / "video.mp4") if video else None)
+                     for _ in range(1 if video else args.repeats)), key=lambda r: r["control_steps_per_s"])
             rows.append({"config": label, **r})
             print(f"| {label} | {r['control_steps_per_s']:,.0f} | {r['control_steps_per_s'] / TARGET:.2f} | "
                   f"{r['episodes']} ({r['mean_episode_steps']:.0f}) |", flush=True)

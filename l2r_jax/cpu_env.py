@@ -33,6 +33,7 @@ class CpuRunEnv:
         self.layout = mdl.layout(m)
         self.n_substeps = round(CONTROL_DT / m.opt.timestep)
         self._force0 = m.actuator_gainprm[:, 2].copy()
+        self._ligaments = mdl.ligament_reader(self.layout)
         self.obstacles = np.zeros((self.n_slots, 3))
         self.active = np.zeros(self.n_slots, bool)
         self.strength = np.ones(2)
@@ -68,17 +69,13 @@ class CpuRunEnv:
 
     def _observe(self) -> np.ndarray:
         m, d, lay = self.model, self.data, self.layout
-        b = lay.human_bodies
-        com = d.subtree_com[lay.human_root]
-        com_vel = mdl.com_velocity(np, d.cvel[b], d.xipos[b], com, m.body_mass[b])
-        return observation(np, d.qpos, d.qvel, d.xpos, com, com_vel, self.obstacles, self.active,
-                           self.strength, lay)
+        mujoco.mj_subtreeVel(m, d)  # subtree_linvel[pelvis] is mdl.com_velocity of the human (a test checks)
+        return observation(np, d.qpos, d.qvel, d.xpos, d.subtree_com[lay.human_root],
+                           d.subtree_linvel[lay.human_root], self.obstacles, self.active, self.strength, lay)
 
     def ligament_torques(self) -> np.ndarray:
         """(6,) N m, hip, knee, ankle right then left."""
-        lay = self.layout
-        return mdl.ligament_torques(np, self.data.qpos[lay.qpos[3:]], self.data.qvel[lay.qvel[3:]],
-                                    lay.ligament_params)
+        return np.array(self._ligaments(self.data))
 
     def coordinates(self) -> dict[str, float]:
         """The 9 independent coordinates by name (rad, m)."""
@@ -88,11 +85,14 @@ class CpuRunEnv:
         """One 10 ms control step: (obs, reward, done, info)."""
         if self._obs is None:
             raise RuntimeError("call reset() before step()")
-        action = np.asarray(action, dtype=float)
+        action = np.array(action, dtype=float)  # a copy, made safe in place
         if action.shape != (self.model.nu,):
             raise ValueError(f"action must have shape ({self.model.nu},), got {action.shape}")
-        bad = ~np.isfinite(action)
-        action = np.clip(np.where(bad, 0.0, action), 0.0, 1.0)
+        ok = np.isfinite(action)
+        n_bad = action.size - np.count_nonzero(ok)
+        if n_bad:
+            action[~ok] = 0.0
+        np.clip(action, 0.0, 1.0, out=action)
         d, lay = self.data, self.layout
         x_before = d.qpos[lay.qpos[1]]
         mdl.control_step(self.model, d, lay, action, self.n_substeps)
@@ -106,5 +106,5 @@ class CpuRunEnv:
         fell = self._obs[2] < FALL_HEIGHT
         timeout = self.steps >= self.config.max_episode_steps
         info = {"steps": self.steps, "truncation": bool(timeout and not fell and finite),
-                "nonfinite_actions": int(bad.sum()), "nonfinite_sim": not finite}
+                "nonfinite_actions": n_bad, "nonfinite_sim": not finite}
         return self._obs.copy(), rew, bool(fell or timeout or not finite), info

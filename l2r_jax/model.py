@@ -8,7 +8,9 @@ Functions over arrays take ``xp`` (``numpy`` or ``jax.numpy``) so that both use 
 from __future__ import annotations
 
 import dataclasses
+import operator
 from pathlib import Path
+from typing import Callable
 
 import mujoco
 import numpy as np
@@ -125,6 +127,13 @@ def _quintic_step(xp, x):
     return x * x * x * (10.0 + x * (-15.0 + 6.0 * x))
 
 
+def _limit_force(xp, q, qdot, k, q_low, q_up, damping, transition):
+    """The ligament law, elementwise over arrays or on Python floats (``xp = _Floats``)."""
+    ramp_up = _quintic_step(xp, (q - q_up) / transition)
+    ramp_low = _quintic_step(xp, (q_low - q) / transition)
+    return -k * ramp_up * (q - q_up) + k * ramp_low * (q_low - q) - damping * (ramp_up + ramp_low) * qdot
+
+
 def ligament_torques(xp, q, qdot, params):
     """OpenSim ``CoordinateLimitForce`` generalized forces (N m), shape (..., 6).
 
@@ -132,10 +141,32 @@ def ligament_torques(xp, q, qdot, params):
     Stiffness ramps from 0 to K by the quintic step over ``transition`` beyond each limit;
     damping acts in proportion to the ramp.
     """
-    k, q_low, q_up, damping, transition = (params[:, i] for i in range(5))
-    ramp_up = _quintic_step(xp, (q - q_up) / transition)
-    ramp_low = _quintic_step(xp, (q_low - q) / transition)
-    return -k * ramp_up * (q - q_up) + k * ramp_low * (q_low - q) - damping * (ramp_up + ramp_low) * qdot
+    return _limit_force(xp, q, qdot, *(params[:, i] for i in range(5)))
+
+
+class _Floats:
+    """The ``xp`` of Python floats: the one operation of the law that is not arithmetic."""
+
+    @staticmethod
+    def clip(x, lo, hi):
+        return lo if x < lo else hi if x > hi else x  # NaN passes through, as in np.clip
+
+
+def ligament_torques_floats(q, qdot, params) -> list[float]:
+    """``ligament_torques`` of one state on Python floats (C MuJoCo loops): 6 floats (N m).
+
+    q, qdot: 6 floats each (rad, rad/s); params: 6 rows (K, q_low, q_up, damping, transition),
+    e.g. ``Layout.ligament_params.tolist()``. Between the limits both ramps, hence the torque, are
+    0 without evaluating the law (also for a non-finite qdot, where the array law gives NaN).
+    """
+    return [0.0 if p[1] <= a <= p[2] else _limit_force(_Floats, a, b, *p) for a, b, p in zip(q, qdot, params)]
+
+
+def ligament_reader(lay: Layout) -> Callable[[mujoco.MjData], list[float]]:
+    """``torques(d)``: the 6 ligament torques (N m, Python floats) at C MuJoCo data ``d``."""
+    q_of, v_of = operator.itemgetter(*lay.qpos[3:].tolist()), operator.itemgetter(*lay.qvel[3:].tolist())
+    params = lay.ligament_params.tolist()
+    return lambda d: ligament_torques_floats(q_of(d.qpos.tolist()), v_of(d.qvel.tolist()), params)
 
 
 def com_velocity(xp, cvel, xipos, root_com, body_mass):
@@ -152,10 +183,11 @@ def control_step(m: mujoco.MjModel, d: mujoco.MjData, lay: Layout, ctrl, n_subst
     """C MuJoCo twin of ``RunEnv``'s physics: ``n_substeps`` steps with ligament torques, then
     positions, centre of mass and its velocity refreshed for the observation (in place)."""
     d.ctrl[:] = ctrl
+    qfrc, torques, dofs = d.qfrc_applied, ligament_reader(lay), lay.ligament_dofs.tolist()
+    qfrc[:] = 0.0  # mj_step only reads it
     for _ in range(n_substeps):
-        d.qfrc_applied[:] = 0.0
-        d.qfrc_applied[lay.ligament_dofs] = ligament_torques(
-            np, d.qpos[lay.qpos[3:]], d.qvel[lay.qvel[3:]], lay.ligament_params)
+        for i, t in zip(dofs, torques(d)):
+            qfrc[i] = t
         mujoco.mj_step(m, d)
     mujoco.mj_kinematics(m, d)
     mujoco.mj_comPos(m, d)

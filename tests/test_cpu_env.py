@@ -9,6 +9,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+from l2r_jax import model as mdl
 from l2r_jax.cpu_env import CpuRunEnv
 from l2r_jax.obstacles import obstacles_2017
 
@@ -61,3 +62,16 @@ def test_bad_use_fails_clearly():
         env.step(np.zeros(17))
     _, _, _, info = env.step(np.full(18, np.nan))
     assert info["nonfinite_actions"] == 18
+
+
+def test_observed_centre_of_mass_velocity_is_the_shared_definition():
+    """The observation takes MuJoCo's subtree velocity; ``model.com_velocity`` is what MJX observes."""
+    env = CpuRunEnv(difficulty=2, max_obstacles=10)
+    env.reset(seed=1)
+    for a in np.random.default_rng(1).uniform(0, 1, (15, 18)):
+        obs, *_ = env.step(a)
+    m, d, lay = env.model, env.data, env.layout
+    b = lay.human_bodies
+    com_vel = mdl.com_velocity(np, d.cvel[b], d.xipos[b], d.subtree_com[lay.human_root], m.body_mass[b])
+    assert np.abs(com_vel[:2]).max() > 0.05
+    np.testing.assert_allclose(obs[20:22], com_vel[:2], rtol=0, atol=1e-12)

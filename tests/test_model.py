@@ -108,6 +108,32 @@ def test_ligament_law_is_opensims_coordinate_limit_force(mj, q_deg, qdot, expect
     assert tau[0] == pytest.approx(expected, rel=1e-6, abs=1e-9)  # hip_flexion_r: [-30, 120] deg
 
 
+def test_ligament_law_on_floats_equals_the_array_law(mj):
+    """The C MuJoCo loops' float path: inside the limits, through the transitions, beyond them."""
+    lay = mdl.layout(mj[0])
+    params = lay.ligament_params
+    low, up, transition = params[:, 1], params[:, 2], params[:, 4]
+    s = np.linspace(-0.5, 2.5, 121)[:, None]  # transitions beyond each limit: 0 at it, 1 full stiffness
+    q = np.concatenate([low - s * transition, up + s * transition, np.linspace(low, up, 41)])  # (283, 6)
+    for qdot in (-10.0, -0.3, 0.0, 2.0, 25.0):
+        qd = np.full_like(q, qdot)
+        expected = mdl.ligament_torques(np, q, qd, params)
+        floats = [mdl.ligament_torques_floats(a, b, params.tolist()) for a, b in zip(q.tolist(), qd.tolist())]
+        np.testing.assert_array_equal(floats, expected)
+    assert np.abs(expected).max() > 500 and (expected == 0).mean() > 0.25  # 25 deg beyond: > 20 N m/deg * 25 deg
+
+
+def test_ligament_reader_reads_the_coordinates_of_mujoco_data(mj):
+    m, _ = mj
+    lay = mdl.layout(m)
+    d = simulate(m, np.random.default_rng(2).uniform(0, 1, (30, 18)))
+    d.qpos[lay.qpos[3:]] = lay.ligament_params[:, 2] + [0.05, 0.1, 0.2, -0.3, 0.15, 0.01]  # some beyond their limits
+    d.qvel[lay.qvel[3:]] = [1.0, -2.0, 3.0, -4.0, 5.0, -6.0]
+    expected = mdl.ligament_torques(np, d.qpos[lay.qpos[3:]], d.qvel[lay.qvel[3:]], lay.ligament_params)
+    assert (expected != 0).sum() == 5
+    np.testing.assert_array_equal(mdl.ligament_reader(lay)(d), expected)
+
+
 def test_knee_and_ankle_ligament_limits(mj):
     lay = mdl.layout(mj[0])
     np.testing.assert_allclose(lay.ligament_params[1, 1:3] / DEG, [-140, 10])

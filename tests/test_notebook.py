@@ -1,0 +1,68 @@
+"""notebooks/quickstart.ipynb: committed without outputs, and runs top to bottom at small sizes."""
+
+import ast
+import json
+import os
+import sys
+from pathlib import Path
+
+import nbclient
+import nbformat
+
+from l2r_jax.policy import load_policy
+
+ROOT = Path(__file__).resolve().parent.parent
+NOTEBOOK = ROOT / "notebooks" / "quickstart.ipynb"
+# training as small as test_training's (4 envs, 400 env steps), a 20-step rollout, 2 CPU-runner episodes
+SMALL = dict(NUM_ENVS=4, ROLLOUT_STEPS=20, TOTAL_STEPS=400, STEPS_PER_EPOCH=10, LEARNING_STARTS=16, BATCH_SIZE=16,
+             EVAL_ENVS=2, EVAL_EPISODE_STEPS=20, EPISODES=2)
+# XLA's backend optimizations off in the kernel: the programs compile faster and run slower,
+# which sizes this small do not feel.
+FAST_COMPILE = "--xla_backend_optimization_level=0"
+
+
+def _parameters_cell(nb) -> int:
+    [index] = [i for i, c in enumerate(nb.cells) if "parameters" in c.metadata.get("tags", [])]
+    return index
+
+
+def test_committed_without_outputs():
+    nb = nbformat.read(NOTEBOOK, as_version=4)
+    nbformat.validate(nb)
+    code = [c for c in nb.cells if c.cell_type == "code"]
+    assert code and all(not c.outputs and c.execution_count is None for c in code)
+    assert nb.metadata.kernelspec.name == "python3"
+
+
+def test_runs_top_to_bottom_at_small_sizes(tmp_path):
+    nb = nbformat.read(NOTEBOOK, as_version=4)
+    index = _parameters_cell(nb)
+    defined = {t.id for node in ast.parse(nb.cells[index].source).body for t in node.targets}
+    assert set(SMALL) | {"RUN_DIR"} <= defined  # every override replaces a parameter (papermill-style)
+    run_dir = tmp_path / "run"
+    injected = [f"{k} = {v!r}" for k, v in {**SMALL, "RUN_DIR": str(run_dir)}.items()]
+    injected.append(f"import sys; assert sys.executable == {sys.executable!r}, sys.executable  # this interpreter")
+    nb.cells.insert(index + 1, nbformat.v4.new_code_cell("\n".join(injected)))
+    env = {**os.environ, "XLA_FLAGS": f"{os.environ.get('XLA_FLAGS', '')} {FAST_COMPILE}".strip()}
+    client = nbclient.NotebookClient(nb, timeout=300, kernel_name="python3", resources={"metadata": {"path": str(ROOT)}})
+    client.execute(env=env)  # raises CellExecutionError naming the cell that failed
+
+    policy = load_policy(run_dir / "policy.npz")
+    assert policy.algo == "ddpg" and policy.obs_layout == "transformed57"
+    assert policy.info["env_steps"] == SMALL["TOTAL_STEPS"]
+    outputs = [o for c in nb.cells if c.cell_type == "code" for o in c.outputs]
+    text = "".join(o.get("text", "") for o in outputs if o.output_type == "stream" and o.name == "stdout")
+    assert f"{SMALL['ROLLOUT_STEPS']} steps of {SMALL['NUM_ENVS']} envs" in text
+    [runner] = [c for c in nb.cells if "run.main(" in c.source]
+    runner_text = "".join(o.get("text", "") for o in runner.outputs if o.output_type == "stream" and o.name == "stdout")
+    *episodes, summary = [json.loads(line) for line in runner_text.splitlines() if line.startswith("{")]
+    assert summary["summary"] is True and summary["episodes"] == SMALL["EPISODES"]
+    assert [e["seed"] for e in episodes] == list(range(SMALL["EPISODES"]))
+    assert all(e["steps"] > 0 for e in episodes)
+    images = sum("image/png" in o.get("data", {}) for o in outputs)
+    if "no video:" in text:  # no offscreen OpenGL here: rollout plot, learning curve, episode plot
+        assert images == 3
+    else:  # and the video (a frame at the reset, then every 2nd control step) and the frames
+        assert episodes[0]["video_frames"] == 1 + episodes[0]["steps"] // 2
+        assert (run_dir / "run.mp4").stat().st_size > 1000 and images == 4
+        assert any("text/html" in o.get("data", {}) and "<video" in o["data"]["text/html"] for o in outputs)
