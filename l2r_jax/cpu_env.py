@@ -22,6 +22,10 @@ from l2r_jax.task import (CONTROL_DT, FALL_HEIGHT, EnvConfig, collision_radii, f
                           strength_scale)
 
 
+_UNSTABLE = tuple(int(w) for w in (mujoco.mjtWarning.mjWARN_BADQPOS, mujoco.mjtWarning.mjWARN_BADQVEL,
+                                      mujoco.mjtWarning.mjWARN_BADQACC))
+
+
 class CpuRunEnv:
     """``CpuRunEnv(difficulty=0, max_obstacles=3, quirks_2017=True, max_episode_steps=1000)``."""
 
@@ -81,6 +85,11 @@ class CpuRunEnv:
         """The 9 independent coordinates by name (rad, m)."""
         return {n: float(self.data.qpos[i]) for n, i in zip(mdl.PELVIS + mdl.LEG_JOINTS, self.layout.qpos)}
 
+    def _resets(self) -> int:
+        """How often MuJoCo has reset the data for bad (NaN or > 1e10) positions, velocities or
+        accelerations: it does so silently, so a count that grew is the MJX env's non-finite end."""
+        return sum(self.data.warning[w].number for w in _UNSTABLE)
+
     def step(self, action):
         """One 10 ms control step: (obs, reward, done, info)."""
         if self._obs is None:
@@ -95,9 +104,11 @@ class CpuRunEnv:
         np.clip(action, 0.0, 1.0, out=action)
         d, lay = self.data, self.layout
         x_before = d.qpos[lay.qpos[1]]
+        resets = self._resets()
         mdl.control_step(self.model, d, lay, action, self.n_substeps)
         self.steps += 1
-        finite = bool(np.isfinite(d.qpos).all() and np.isfinite(d.qvel).all() and np.isfinite(d.act).all())
+        finite = bool(self._resets() == resets and np.isfinite(d.qpos).all() and np.isfinite(d.qvel).all()
+                      and np.isfinite(d.act).all())
         if finite:
             self._obs = self._observe()
             rew = float(reward(np, d.qpos[lay.qpos[1]] - x_before, self.ligament_torques())[0])

@@ -64,6 +64,18 @@ def test_bad_use_fails_clearly():
     assert info["nonfinite_actions"] == 18
 
 
+@pytest.mark.parametrize("field, value", [("qpos", np.nan), ("qvel", 1e11)])
+def test_a_simulation_that_goes_bad_ends_the_episode_flagged(field, value):
+    """MuJoCo silently resets data with NaN or huge values (warning counters); the MJX env ends
+    such an episode with nonfinite_sim, and so must the CPU runner."""
+    env = CpuRunEnv()
+    env.reset(seed=0)
+    getattr(env.data, field)[3] = value
+    obs, reward, done, info = env.step(np.full(18, 0.5))
+    assert done and info["nonfinite_sim"] and not info["truncation"] and reward == 0.0
+    assert np.isfinite(obs).all()
+
+
 def test_observed_centre_of_mass_velocity_is_the_shared_definition():
     """The observation takes MuJoCo's subtree velocity; ``model.com_velocity`` is what MJX observes."""
     env = CpuRunEnv(difficulty=2, max_obstacles=10)
