@@ -275,9 +275,13 @@ def _pack(tree) -> dict:
 
 
 def _unpack(packed: dict, template):
-    """Inverse of ``_pack`` given the tree's structure (``jax.eval_shape``)."""
+    """Inverse of ``_pack`` given the tree's structure (``jax.eval_shape``). Zero-size leaves are
+    placed as a fresh run's are (committed to the template's devices, or the default one), so
+    that the resumed epoch is the same executable, found in the compile cache."""
     leaves, tree = jax.tree.flatten(template)
-    return jax.tree.unflatten(tree, [packed[str(i)] if np.size(x) else jnp.zeros(x.shape, x.dtype)
+    device = jax.sharding.SingleDeviceSharding(jax.devices()[0])
+    return jax.tree.unflatten(tree, [packed[str(i)] if np.size(x) else
+                                     jax.device_put(jnp.zeros(x.shape, x.dtype), getattr(x, "sharding", None) or device)
                                      for i, x in enumerate(leaves)])
 
 
@@ -405,6 +409,8 @@ def _train_offpolicy(cfg: TrainConfig, run_dir: Path):
     manager, resume_step = _checkpoints(cfg, run_dir)
     ckpt = _restore(manager, resume_step, init) if resume_step is not None else (init() if mesh else jax.jit(init)())
     state = ckpt["state"]
+    if mesh is None:  # a fresh run's state committed to the device as a restored one is: one executable for both
+        state = jax.device_put(state, jax.devices()[0])
     metric_names = sorted(jax.eval_shape(epoch, state)[1])
     log = RunLog(run_dir, ["perf/env_steps_per_s", "train/episodes", "train/distance_m", "train/steps",
                            *[k for k in metric_names if k.startswith("train/")],

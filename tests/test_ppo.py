@@ -1,45 +1,32 @@
-"""PPO through brax's ppo.train: through train.py's driver (raw41: metrics, evaluation, checkpoints,
-warm resume, a policy.npz that acts as brax does) and directly on make_env's transformed57 with
-frame skip (metrics, stopping when asked), with the compat shim.
+"""PPO through brax's ppo.train, driven by train.py's driver on transformed57 with frame skip 2:
+metrics, evaluation, checkpoints, warm resume, the time limit, a policy.npz that acts as brax
+does; with the compat shim.
 
 Tiny on purpose: 4 envs, sequences of 5 steps, 8 sequences per update (40 env steps), one epoch
-over 2 minibatches; episodes of 20 control steps so that some finish (step limit: truncation).
-Each run compiles brax's training epoch once (about a minute on one CPU core); the two run in two threads."""
+over 2 minibatches; episodes of 20 control steps so that some finish (step limit: truncation)."""
 
 import dataclasses
-from concurrent.futures import ThreadPoolExecutor
 
 import jax
 import jax.numpy as jnp
 import numpy as np
-import pytest
-
 import orbax.checkpoint as ocp
+import pytest
 
 import l2r_jax
 from l2r_jax import ppo, training
 from l2r_jax.policy import load_policy
-from l2r_jax.wrappers import make_env
 
 TINY = dataclasses.replace(ppo.PRESETS["ppo_report"], unroll_length=5, batch_size=4, num_minibatches=2,
                            num_updates_per_batch=1)
 NUM_ENVS = 4
 EPISODE = 20  # control steps
-ENV_SETTINGS = {"difficulty": 0, "max_obstacles": 3, "obs": "raw41", "frame_skip": 1, "quirks_2017": True,
+ENV_SETTINGS = {"difficulty": 0, "max_obstacles": 3, "obs": "transformed57", "frame_skip": 2, "quirks_2017": True,
                 "max_episode_steps": EPISODE}
 
 
 def finite(tree):
     return all(bool(jnp.all(jnp.isfinite(x))) for x in jax.tree.leaves(tree) if jnp.issubdtype(x.dtype, jnp.inexact))
-
-
-class Recorder:
-    def __init__(self, stop_after=None):
-        self.calls, self.stop_after = [], stop_after
-
-    def __call__(self, step, metrics, params):
-        self.calls.append((step, metrics, params))
-        return self.stop_after is not None and len(self.calls) >= self.stop_after
 
 
 @pytest.fixture(scope="module")
@@ -48,65 +35,54 @@ def raw_env():
 
 
 def driver_config(run_dir, **overrides):
-    """train.py's path: 3 brax epochs (eval every 120, checkpoints every 80 env steps) of 2 updates."""
-    return training.TrainConfig(algo=TINY, env=training.EnvSettings(obs="raw41", max_episode_steps=EPISODE),
+    """train.py's path on transformed57 with frame skip 2: 3 brax epochs (eval every 120,
+    checkpoints every 80 env steps) of 2 updates; episodes of 20 control steps = 10 env steps."""
+    return training.TrainConfig(algo=TINY, env=training.EnvSettings(obs="transformed57", frame_skip=2,
+                                                                    max_episode_steps=EPISODE),
                                 num_envs=NUM_ENVS, total_steps=200, checkpoint_every=80, eval_every=120, eval_envs=2,
                                 eval_episode_steps=(EPISODE,), progress=False, run_dir=str(run_dir), **overrides)
 
 
 def checkpointed_params(run_dir, steps):
     with ocp.CheckpointManager((run_dir / "checkpoints").absolute()) as manager:
-        return training._restore(manager, steps, lambda: {"params": ppo.init_params(TINY, 41), "wall_s": 0.0})["params"]
+        return training._restore(manager, steps, lambda: {"params": ppo.init_params(TINY, 57), "wall_s": 0.0})["params"]
 
 
 @pytest.fixture(scope="module")
 def runs(tmp_path_factory, compile_cache):
-    """The driver's run (raw41, then resumed) and brax's directly (transformed57, frame skip 2), in two
-    threads: XLA compiles each (~1 min) on one core, there are two. The resume hits the compile cache."""
-    def driver():
-        run_dir = tmp_path_factory.mktemp("ppo") / "run"
-        training.train(driver_config(run_dir))
-        first = training.read_metrics(run_dir)
-        seen = {}
-        real = ppo.train_ppo
+    """The driver's run, then resumed (brax's epoch compiles again on resume: its logging
+    callbacks keep it out of the compile cache; about a minute each on CPU)."""
+    root = tmp_path_factory.mktemp("ppo")
+    run_dir = root / "run"
+    training.train(driver_config(run_dir))
+    first = training.read_metrics(run_dir)
+    seen = {}
+    real = ppo.train_ppo
 
-        def spy(*args, **kwargs):
-            seen.update(kwargs)
-            return real(*args, **kwargs)
+    def spy(*args, **kwargs):
+        seen.update(kwargs)
+        return real(*args, **kwargs)
 
-        with pytest.MonkeyPatch.context() as mp:
-            mp.setattr(ppo, "train_ppo", spy)
-            training.train(dataclasses.replace(driver_config(run_dir), resume=str(run_dir), run_dir=None,
-                                               total_steps=400))
-        return run_dir, first, seen
-
-    direct = ppo.train_ppo  # not the spy the other thread installs
-
-    def transformed57():  # stops after the second of three epochs
-        env = make_env(obs="transformed57", frame_skip=2, max_episode_steps=EPISODE)
-        rec = Recorder(stop_after=2)
-        return direct(env, None, TINY, num_envs=NUM_ENVS, total_steps=360, seed=1, num_epochs=3,
-                             progress_fn=rec), rec
-
-    with ThreadPoolExecutor(2) as pool:
-        futures = {"driver": pool.submit(driver), "transformed57": pool.submit(transformed57)}
-        return {k: f.result() for k, f in futures.items()}
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(ppo, "train_ppo", spy)
+        training.train(dataclasses.replace(driver_config(run_dir), resume=str(run_dir), run_dir=None, total_steps=400))
+    return run_dir, first, seen
 
 
 def test_train_py_path_logs_evaluates_and_checkpoints_like_ddpg(runs):
-    run_dir, rows, _ = runs["driver"]
+    run_dir, rows, _ = runs
     assert [r["env_steps"] for r in rows] == [80, 160, 240]  # 3 epochs of ceil(200 / 120) updates of 40 env steps
     assert [r["env_steps"] for r in rows if f"eval/distance_m_{EPISODE}" in r] == [160, 240]
     for r in rows:
         for key in ("perf/env_steps_per_s", *(f"train/{k}" for k in ppo.LOSSES)):
             assert np.isfinite(r[key]), key
-    assert 0 < rows[-1]["train/steps"] <= EPISODE and np.isfinite(rows[-1]["train/distance_m"])
-    assert 0 < rows[-1][f"eval/steps_{EPISODE}"] <= EPISODE
+    assert 0 < rows[-1]["train/steps"] <= EPISODE and rows[-1]["train/steps"] % 2 == 0  # control steps, 2 per env step
+    assert np.isfinite(rows[-1]["train/distance_m"]) and 0 < rows[-1][f"eval/steps_{EPISODE}"] <= EPISODE
     assert {"config.json", "policy.npz", "learning_curve.png", "tb"} <= {p.name for p in run_dir.iterdir()}
 
 
 def test_resume_warm_starts_from_the_last_checkpoint_and_continues_the_log(runs):
-    run_dir, first, seen = runs["driver"]
+    run_dir, first, seen = runs
     rows = training.read_metrics(run_dir)
     assert rows[:3] == first and [r["env_steps"] for r in rows[3:]] == [320, 400]
     assert rows[3]["wall_s"] > first[-1]["wall_s"]
@@ -118,33 +94,20 @@ def test_resume_warm_starts_from_the_last_checkpoint_and_continues_the_log(runs)
 
 
 def test_exported_policy_acts_as_brax_deterministic_policy_mapped_to_0_1(runs):
-    run_dir, _, _ = runs["driver"]
+    run_dir = runs[0]
     params = checkpointed_params(run_dir, 400)
-    policy = load_policy(run_dir / "policy.npz", obs_layout="raw41")
+    policy = load_policy(run_dir / "policy.npz", obs_layout="transformed57")
     assert (policy.algo, policy.activation, policy.output, policy.env) == ("ppo", "tanh", "tanh01", ENV_SETTINGS)
     assert policy.info["env_steps"] == 400 and len(policy.layers) == 3  # 2 hidden layers of 64 and the output
     np.testing.assert_allclose(policy.obs_mean, params[0].mean, rtol=1e-6)
     np.testing.assert_allclose(policy.obs_std, params[0].std, rtol=1e-6)
 
-    noise = jax.random.normal(jax.random.PRNGKey(5), (32, 41))  # around (and far from) what training saw
+    noise = jax.random.normal(jax.random.PRNGKey(5), (32, 57))  # around (and far from) what training saw
     obs = params[0].mean + params[0].std * noise * jnp.linspace(0.1, 5.0, 32)[:, None]
-    brax_action, _ = ppo.make_inference(TINY, 41)(params, deterministic=True)(obs, jax.random.PRNGKey(0))
+    brax_action, _ = ppo.make_inference(TINY, 57)(params, deterministic=True)(obs, jax.random.PRNGKey(0))
     expected = (np.asarray(brax_action) + 1) / 2
     np.testing.assert_allclose(policy(np.asarray(obs)), expected, atol=1e-5)
-    np.testing.assert_allclose(ppo.make_act(TINY, 41)(params, obs), expected, atol=1e-5)
-
-
-def test_trains_on_transformed57_with_frame_skip_and_stops_when_asked(runs):
-    result, rec = runs["transformed57"]
-    assert [step for step, _, _ in rec.calls] == [120, 240] and result.env_steps == 240  # not the third epoch
-    assert finite(result.params) and result.normalizer.mean.shape == (57,)
-    for _, metrics, params in rec.calls:
-        assert finite(params)
-    last = rec.calls[-1][1]
-    assert 0 < last["train/steps"] <= EPISODE and last["train/steps"] % 2 == 0  # control steps, 2 per env step
-    assert np.isfinite(last["train/distance_m"]) and np.isfinite(last["train/policy_loss"])
-    assert result.metrics == last
-    assert jax.tree.all(jax.tree.map(lambda a, b: bool(jnp.all(a == b)), result.params, rec.calls[-1][2]))
+    np.testing.assert_allclose(ppo.make_act(TINY, 57)(params, obs), expected, atol=1e-5)
 
 
 def test_export_without_normalization_writes_the_identity(tmp_path):
@@ -153,7 +116,7 @@ def test_export_without_normalization_writes_the_identity(tmp_path):
     from brax.training.acme import running_statistics
 
     params = (running_statistics.init_state(jnp.zeros(41)), nets.policy_network.init(jax.random.PRNGKey(0)))
-    ppo.export_ppo_policy(tmp_path / "p.npz", params, cfg, ENV_SETTINGS, "raw41")
+    ppo.export_ppo_policy(tmp_path / "p.npz", params, cfg, {**ENV_SETTINGS, "obs": "raw41"}, "raw41")
     policy = load_policy(tmp_path / "p.npz")
     assert policy.activation == "swish" and (policy.obs_mean == 0).all() and (policy.obs_std == 1).all()
     obs = jax.random.normal(jax.random.PRNGKey(1), (16, 41)) * 3

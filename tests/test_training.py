@@ -188,6 +188,21 @@ def test_a_non_finite_loss_stops_the_run_before_its_checkpoint(tmp_path):
     assert [r["env_steps"] for r in training.read_metrics(tmp_path)] == [10, 20]
 
 
+def test_a_run_out_of_time_ends_after_that_epoch_with_an_evaluation_and_a_checkpoint(tmp_path):
+    cfg = tiny_config(tmp_path, max_minutes=0.0)
+    manager, _ = training._checkpoints(cfg, tmp_path)
+    log = training.RunLog(tmp_path, ["perf/env_steps_per_s", "eval/x"], None)
+    epochs = training._Epochs(cfg, tmp_path, log, manager, evaluate=lambda params: {"eval/x": params},
+                              steps=0, total=400, wall0=0.0)
+    try:
+        assert epochs.after(40, {"perf/env_steps_per_s": 1.0}, 2.5, lambda: {"x": jnp.ones(2)})  # over
+        assert manager.all_steps() == [40]
+    finally:
+        epochs.close()
+    assert training.read_metrics(tmp_path) == [{"env_steps": 40, "wall_s": pytest.approx(0, abs=1),
+                                                "perf/env_steps_per_s": 1.0, "eval/x": 2.5}]
+
+
 def test_an_existing_run_dir_is_never_overwritten(tiny_run):
     with pytest.raises(training.RunDirError, match="resume="):
         training.train(tiny_config(tiny_run))

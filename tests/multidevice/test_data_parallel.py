@@ -114,7 +114,7 @@ def test_naf_averages_gradients_too():
     spec = P(parallel.AXIS)
     new = jax.jit(jax.shard_map(update, mesh=mesh, in_specs=(spec, spec), out_specs=spec))(state, batch)
     single = naf.NAF(cfg, 3, 2)  # one device, the same 32 transitions in one batch: the same step
-    whole, _ = single.update(single.init(jax.random.PRNGKey(0)), jax.tree.map(lambda x: x.reshape(32, *x.shape[2:]), batch), None)
+    whole, _ = jax.jit(single.update)(single.init(jax.random.PRNGKey(0)), jax.tree.map(lambda x: x.reshape(32, *x.shape[2:]), batch), None)
     jax.tree.map(lambda a, b: np.testing.assert_allclose(a[0], b, rtol=2e-5, atol=1e-7), new.params, whole.params)
 
 
