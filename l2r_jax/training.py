@@ -321,14 +321,12 @@ class _Epochs:
     """What happens after each epoch, for every algorithm: the metrics row, evaluation and
     checkpoint when due, the progress bar, the time limit."""
 
-    def __init__(self, cfg: TrainConfig, run_dir: Path, log: RunLog, manager, evaluate, steps: int, total: int,
-                 wall0: float):
+    def __init__(self, cfg: TrainConfig, log: RunLog, manager, evaluate, steps: int, total: int, wall0: float):
         self.cfg, self.log, self.manager, self.evaluate = cfg, log, manager, evaluate
         self.steps, self.total = steps, total
         self.t_start = time.perf_counter() - wall0
         self.bar = _progress(cfg, total, steps)
         self.distance = float("nan")
-        self.last_row: dict[str, float] = {}
 
     def done(self) -> bool:
         return self.steps >= self.total
@@ -354,7 +352,6 @@ class _Epochs:
         self.distance = row.get("train/distance_m", self.distance)
         self.bar.update(steps - before)
         self.bar.set_postfix_str(f"{row['perf/env_steps_per_s']:,.0f} env steps/s, distance {self.distance:.2f} m")
-        self.last_row = row
         return last
 
     def close(self):
@@ -366,7 +363,6 @@ class _Epochs:
 def _export_info(run_dir: Path, steps: int) -> dict:
     final = read_metrics(run_dir)[-1]
     return {"env_steps": steps, **{k: v for k, v in final.items() if k.startswith("eval/")}}
-
 
 
 def _make_evaluate(cfg: TrainConfig, eval_env, act):
@@ -416,7 +412,7 @@ def _train_offpolicy(cfg: TrainConfig, run_dir: Path):
                            *[k for k in metric_names if k.startswith("train/")],
                            *eval_metric_names(cfg.eval_episode_steps)], resume_step)
     total = math.ceil(cfg.total_steps / cfg.steps_per_call) * cfg.steps_per_call
-    run = _Epochs(cfg, run_dir, log, manager, evaluate, int(one(state.env_steps)), total, float(ckpt["wall_s"]))
+    run = _Epochs(cfg, log, manager, evaluate, int(one(state.env_steps)), total, float(ckpt["wall_s"]))
     try:
         over = run.done()
         while not over:
@@ -462,7 +458,7 @@ def _train_ppo(cfg: TrainConfig, run_dir: Path):
     remaining = max(0, cfg.total_steps - start)
     num_epochs = max(1, min(math.ceil(remaining / min(cfg.eval_every, cfg.checkpoint_every)),
                             math.ceil(remaining / cfg.algo.steps_per_update)))
-    run = _Epochs(cfg, run_dir, log, manager, evaluate, start,
+    run = _Epochs(cfg, log, manager, evaluate, start,
                   start + (cfg.algo.planned_steps(remaining, num_epochs) if remaining else 0), wall0)
 
     def progress(step, metrics, brax_params):
@@ -472,8 +468,7 @@ def _train_ppo(cfg: TrainConfig, run_dir: Path):
         if not run.done():
             params = ppo.train_ppo(env, None, cfg.algo, num_envs=cfg.num_envs, total_steps=remaining,
                                    seed=(cfg.seed + start) % 2 ** 31, num_epochs=num_epochs, progress_fn=progress,
-                                   num_eval_envs=cfg.eval_envs, restore_params=params,
-                                   max_devices=cfg.devices()).params
+                                   restore_params=params, max_devices=cfg.devices()).params
     finally:
         run.close()
     ppo.export_ppo_policy(run_dir / "policy.npz", params, cfg.algo, _jsonable(cfg.env), cfg.env.obs,

@@ -175,7 +175,7 @@ def test_a_non_finite_loss_stops_the_run_before_its_checkpoint(tmp_path):
     cfg = tiny_config(tmp_path, checkpoint_every=10, eval_every=10 ** 6)
     manager, _ = training._checkpoints(cfg, tmp_path)
     log = training.RunLog(tmp_path, ["perf/env_steps_per_s", "train/critic_loss"], None)
-    epochs = training._Epochs(cfg, tmp_path, log, manager, evaluate=None, steps=0, total=100, wall0=0.0)
+    epochs = training._Epochs(cfg, log, manager, evaluate=None, steps=0, total=100, wall0=0.0)
     try:
         assert not epochs.after(10, {"perf/env_steps_per_s": 1.0, "train/critic_loss": 0.5}, None,
                                 lambda: {"x": jnp.ones(2)})
@@ -192,7 +192,7 @@ def test_a_run_out_of_time_ends_after_that_epoch_with_an_evaluation_and_a_checkp
     cfg = tiny_config(tmp_path, max_minutes=0.0)
     manager, _ = training._checkpoints(cfg, tmp_path)
     log = training.RunLog(tmp_path, ["perf/env_steps_per_s", "eval/x"], None)
-    epochs = training._Epochs(cfg, tmp_path, log, manager, evaluate=lambda params: {"eval/x": params},
+    epochs = training._Epochs(cfg, log, manager, evaluate=lambda params: {"eval/x": params},
                               steps=0, total=400, wall0=0.0)
     try:
         assert epochs.after(40, {"perf/env_steps_per_s": 1.0}, 2.5, lambda: {"x": jnp.ones(2)})  # over
