@@ -30,6 +30,8 @@ LEVERS = [  # (label, RunEnv settings, physics options changed for profiling onl
      dict(disableflags=int(mujoco.mjtDisableBit.mjDSBL_ACTUATION))),
     ("implicitfast, 2.5 ms: 4 substeps (default Euler, 1.25 ms, 8)", {},
      dict(integrator=int(mujoco.mjtIntegrator.mjINT_IMPLICITFAST), timestep=0.0025)),
+    ("implicitfast, 2.5 ms, and 4 solver iterations", dict(solver_iterations=4),
+     dict(integrator=int(mujoco.mjtIntegrator.mjINT_IMPLICITFAST), timestep=0.0025)),
     ("difficulty 2, 10 obstacles (40 more contact pairs)", dict(difficulty=2, max_obstacles=10), {}),
 ]
 
