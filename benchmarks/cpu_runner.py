@@ -95,7 +95,7 @@ def profile(policy, n: int = 2000) -> list[tuple[str, float]]:
 
     copy_only = _us(lambda: mujoco.mj_copyData(d, m, env.data), n)
     mj_step = max(_us(physics, n) - copy_only, 0.0)
-    torques = mdl.ligament_reader(lay)
+    torques = mdl.LigamentReader(lay)
     ligaments = _us(lambda: torques(env.data), n)
     refresh = _us(lambda: (mujoco.mj_kinematics(m, env.data), mujoco.mj_comPos(m, env.data),
                            mujoco.mj_comVel(m, env.data)), n)

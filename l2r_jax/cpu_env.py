@@ -12,6 +12,7 @@ seed; courses follow ``obstacles_2017``, the grader's numpy draw.
 from __future__ import annotations
 
 import dataclasses
+import math
 
 import mujoco
 import numpy as np
@@ -22,8 +23,8 @@ from l2r_jax.task import (CONTROL_DT, FALL_HEIGHT, EnvConfig, collision_radii, f
                           strength_scale)
 
 
-_UNSTABLE = tuple(int(w) for w in (mujoco.mjtWarning.mjWARN_BADQPOS, mujoco.mjtWarning.mjWARN_BADQVEL,
-                                      mujoco.mjtWarning.mjWARN_BADQACC))
+_UNSTABLE = np.array([mujoco.mjtWarning.mjWARN_BADQPOS, mujoco.mjtWarning.mjWARN_BADQVEL,
+                      mujoco.mjtWarning.mjWARN_BADQACC], dtype=int)
 
 
 class CpuRunEnv:
@@ -37,7 +38,7 @@ class CpuRunEnv:
         self.layout = mdl.layout(m)
         self.n_substeps = round(CONTROL_DT / m.opt.timestep)
         self._force0 = m.actuator_gainprm[:, 2].copy()
-        self._ligaments = mdl.ligament_reader(self.layout)
+        self._ligaments = mdl.LigamentReader(self.layout)
         self.obstacles = np.zeros((self.n_slots, 3))
         self.active = np.zeros(self.n_slots, bool)
         self.strength = np.ones(2)
@@ -88,7 +89,7 @@ class CpuRunEnv:
     def _resets(self) -> int:
         """How often MuJoCo has reset the data for bad (NaN or > 1e10) positions, velocities or
         accelerations: it does so silently, so a count that grew is the MJX env's non-finite end."""
-        return sum(self.data.warning[w].number for w in _UNSTABLE)
+        return int(self.data.warning.number[_UNSTABLE].sum())
 
     def step(self, action):
         """One 10 ms control step: (obs, reward, done, info)."""
@@ -97,18 +98,20 @@ class CpuRunEnv:
         action = np.array(action, dtype=float)  # a copy, made safe in place
         if action.shape != (self.model.nu,):
             raise ValueError(f"action must have shape ({self.model.nu},), got {action.shape}")
-        ok = np.isfinite(action)
-        n_bad = action.size - np.count_nonzero(ok)
-        if n_bad:
+        n_bad = 0
+        if not math.isfinite(np.add.reduce(action)):  # the common case in one test
+            ok = np.isfinite(action)
+            n_bad = action.size - np.count_nonzero(ok)
             action[~ok] = 0.0
-        np.clip(action, 0.0, 1.0, out=action)
+        np.minimum(np.maximum(action, 0.0, out=action), 1.0, out=action)
         d, lay = self.data, self.layout
         x_before = d.qpos[lay.qpos[1]]
         resets = self._resets()
-        mdl.control_step(self.model, d, lay, action, self.n_substeps)
+        mdl.control_step(self.model, d, self._ligaments, action, self.n_substeps)
         self.steps += 1
-        finite = bool(self._resets() == resets and np.isfinite(d.qpos).all() and np.isfinite(d.qvel).all()
-                      and np.isfinite(d.act).all())
+        # A sum is non-finite iff a term is (MuJoCo keeps |qpos|, |qvel| < 1e10): one test for all three
+        finite = self._resets() == resets and math.isfinite(np.add.reduce(d.qpos) + np.add.reduce(d.qvel)
+                                                            + np.add.reduce(d.act))
         if finite:
             self._obs = self._observe()
             rew = float(reward(np, d.qpos[lay.qpos[1]] - x_before, self.ligament_torques())[0])

@@ -10,8 +10,6 @@ from __future__ import annotations
 import dataclasses
 import operator
 from pathlib import Path
-from typing import Callable
-
 import mujoco
 import numpy as np
 
@@ -128,7 +126,7 @@ def _quintic_step(xp, x):
 
 
 def _limit_force(xp, q, qdot, k, q_low, q_up, damping, transition):
-    """The ligament law, elementwise over arrays or on Python floats (``xp = _Floats``)."""
+    """The ligament law, elementwise over arrays."""
     ramp_up = _quintic_step(xp, (q - q_up) / transition)
     ramp_low = _quintic_step(xp, (q_low - q) / transition)
     return -k * ramp_up * (q - q_up) + k * ramp_low * (q_low - q) - damping * (ramp_up + ramp_low) * qdot
@@ -144,29 +142,48 @@ def ligament_torques(xp, q, qdot, params):
     return _limit_force(xp, q, qdot, *(params[:, i] for i in range(5)))
 
 
-class _Floats:
-    """The ``xp`` of Python floats: the one operation of the law that is not arithmetic."""
-
-    @staticmethod
-    def clip(x, lo, hi):
-        return lo if x < lo else hi if x > hi else x  # NaN passes through, as in np.clip
-
-
 def ligament_torques_floats(q, qdot, params) -> list[float]:
     """``ligament_torques`` of one state on Python floats (C MuJoCo loops): 6 floats (N m).
 
     q, qdot: 6 floats each (rad, rad/s); params: 6 rows (K, q_low, q_up, damping, transition),
-    e.g. ``Layout.ligament_params.tolist()``. Between the limits both ramps, hence the torque, are
-    0 without evaluating the law (also for a non-finite qdot, where the array law gives NaN).
+    e.g. ``Layout.ligament_params.tolist()``. Equal to the array law bit for bit (a test checks):
+    beyond a limit only that side's ramp is non-zero, so only its terms are evaluated, in the
+    array law's order; between the limits the torque is 0 (also for a non-finite qdot, where the
+    array law gives NaN); a NaN angle gives NaN.
     """
-    return [0.0 if p[1] <= a <= p[2] else _limit_force(_Floats, a, b, *p) for a, b, p in zip(q, qdot, params)]
+    out = []
+    for a, b, (k, q_low, q_up, damping, transition) in zip(q, qdot, params):
+        if a > q_up:
+            sign, beyond = -1.0, a - q_up
+        elif a < q_low:
+            sign, beyond = 1.0, q_low - a
+        else:
+            out.append(0.0 if a == a else a)
+            continue
+        x = beyond / transition
+        if x > 1.0:
+            x = 1.0
+        ramp = x * x * x * (10.0 + x * (-15.0 + 6.0 * x))
+        out.append(sign * k * ramp * beyond - damping * ramp * b)
+    return out
 
 
-def ligament_reader(lay: Layout) -> Callable[[mujoco.MjData], list[float]]:
-    """``torques(d)``: the 6 ligament torques (N m, Python floats) at C MuJoCo data ``d``."""
-    q_of, v_of = operator.itemgetter(*lay.qpos[3:].tolist()), operator.itemgetter(*lay.qvel[3:].tolist())
-    params = lay.ligament_params.tolist()
-    return lambda d: ligament_torques_floats(q_of(d.qpos.tolist()), v_of(d.qvel.tolist()), params)
+class LigamentReader:
+    """``torques(d)``: the 6 ligament torques (N m, Python floats) at C MuJoCo data ``d``;
+    ``torques.dofs``: the dof each acts on (ints)."""
+
+    def __init__(self, lay: Layout):
+        self._q = operator.itemgetter(*lay.qpos[3:].tolist())
+        self._v = operator.itemgetter(*lay.qvel[3:].tolist())
+        self._params = lay.ligament_params.tolist()
+        self.dofs = lay.ligament_dofs.tolist()
+
+    def __call__(self, d: mujoco.MjData) -> list[float]:
+        return self.of(d.qpos, d.qvel)
+
+    def of(self, qpos: np.ndarray, qvel: np.ndarray) -> list[float]:
+        """The torques at full ``qpos``, ``qvel`` arrays (e.g. views of MjData kept across steps)."""
+        return ligament_torques_floats(self._q(qpos.tolist()), self._v(qvel.tolist()), self._params)
 
 
 def com_velocity(xp, cvel, xipos, root_com, body_mass):
@@ -179,14 +196,15 @@ def com_velocity(xp, cvel, xipos, root_com, body_mass):
     return (body_mass[:, None] * v).sum(axis=0) / body_mass.sum()
 
 
-def control_step(m: mujoco.MjModel, d: mujoco.MjData, lay: Layout, ctrl, n_substeps: int) -> None:
-    """C MuJoCo twin of ``RunEnv``'s physics: ``n_substeps`` steps with ligament torques, then
-    positions, centre of mass and its velocity refreshed for the observation (in place)."""
+def control_step(m: mujoco.MjModel, d: mujoco.MjData, ligaments: LigamentReader, ctrl, n_substeps: int) -> None:
+    """C MuJoCo twin of ``RunEnv``'s physics: ``n_substeps`` steps with ligament torques
+    (``LigamentReader(layout(m))``), then positions, centre of mass and its velocity refreshed
+    for the observation (in place)."""
     d.ctrl[:] = ctrl
-    qfrc, torques, dofs = d.qfrc_applied, ligament_reader(lay), lay.ligament_dofs.tolist()
+    qfrc, qpos, qvel, dofs = d.qfrc_applied, d.qpos, d.qvel, ligaments.dofs  # views, updated by mj_step
     qfrc[:] = 0.0  # mj_step only reads it
     for _ in range(n_substeps):
-        for i, t in zip(dofs, torques(d)):
+        for i, t in zip(dofs, ligaments.of(qpos, qvel)):  # faster than one fancy-indexed assignment
             qfrc[i] = t
         mujoco.mj_step(m, d)
     mujoco.mj_kinematics(m, d)

@@ -92,9 +92,10 @@ class Policy:
             x = x @ w + b
             if self.layer_norms:
                 scale, bias = self.layer_norms[i]
-                mean = x.mean(-1, keepdims=True)
-                var = ((x - mean) ** 2).mean(-1, keepdims=True)
-                x = (x - mean) / np.sqrt(var + np.float32(LAYER_NORM_EPS)) * scale + bias
+                n = x.shape[-1]  # np.add.reduce / n: x.mean's arithmetic without its Python overhead
+                centred = x - np.add.reduce(x, -1, keepdims=True) / n
+                var = np.add.reduce(centred * centred, -1, keepdims=True) / n
+                x = centred / np.sqrt(var + np.float32(LAYER_NORM_EPS)) * scale + bias
             x = act(x)
         w, b = self.layers[-1]
         return OUTPUTS[self.output](x @ w + b).astype(np.float32)

@@ -40,13 +40,14 @@ def c_mujoco_rate(seconds: float = 3.0):
     """Single-thread C MuJoCo control steps/s of the same MJCF, ligaments in numpy."""
     m = mdl.build(0)
     lay = mdl.layout(m)
+    ligaments = mdl.LigamentReader(lay)
     d = mujoco.MjData(m)
     n_sub = round(0.01 / m.opt.timestep)
     rng = np.random.default_rng(0)
     steps, t0 = 0, time.perf_counter()
     mujoco.mj_resetDataKeyframe(m, d, 0)
     while time.perf_counter() - t0 < seconds:
-        mdl.control_step(m, d, lay, rng.uniform(0, 1, m.nu), n_sub)
+        mdl.control_step(m, d, ligaments, rng.uniform(0, 1, m.nu), n_sub)
         steps += 1
         if d.qpos[lay.qpos[2]] < 0.65:
             mujoco.mj_resetDataKeyframe(m, d, 0)

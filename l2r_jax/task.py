@@ -74,8 +74,11 @@ def observation(xp, qpos, qvel, xpos, com, com_vel, course_obstacles, course_act
 
 
 def reward(xp, progress, ligament_torques):
-    """(reward, ligament penalty): pelvis progress (m) - 1e-7 sqrt(sum of squared ligament torques (N m))."""
-    penalty = LIGAMENT_PENALTY * xp.sqrt(xp.sum(ligament_torques ** 2))
+    """(reward, ligament penalty): pelvis progress (m) - 1e-7 sqrt(sum of squared ligament torques (N m)).
+
+    ligament_torques: (6,), one env's.
+    """
+    penalty = LIGAMENT_PENALTY * xp.sqrt(ligament_torques @ ligament_torques)
     return progress - penalty, penalty
 
 

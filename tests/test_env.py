@@ -112,7 +112,7 @@ d = mujoco.MjData(m)
 mujoco.mj_resetDataKeyframe(m, d, 0)
 qpos_c = []
 for a in actions:
-    mdl.control_step(m, d, env.layout, a, env.n_substeps)
+    mdl.control_step(m, d, mdl.LigamentReader(env.layout), a, env.n_substeps)
     qpos_c.append(d.qpos.copy())
 np.save(sys.argv[2], np.stack([np.array(qpos_c), np.asarray(qpos_mjx, float)]))
 """

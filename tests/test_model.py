@@ -27,11 +27,11 @@ def mj():
 
 def simulate(m, actions):
     """C MuJoCo from the keyframe through control steps of the given excitations."""
-    lay = mdl.layout(m)
+    ligaments = mdl.LigamentReader(mdl.layout(m))
     d = mujoco.MjData(m)
     mujoco.mj_resetDataKeyframe(m, d, 0)
     for a in actions:
-        mdl.control_step(m, d, lay, a, round(0.01 / m.opt.timestep))
+        mdl.control_step(m, d, ligaments, a, round(0.01 / m.opt.timestep))
     return d
 
 
@@ -131,7 +131,7 @@ def test_ligament_reader_reads_the_coordinates_of_mujoco_data(mj):
     d.qvel[lay.qvel[3:]] = [1.0, -2.0, 3.0, -4.0, 5.0, -6.0]
     expected = mdl.ligament_torques(np, d.qpos[lay.qpos[3:]], d.qvel[lay.qvel[3:]], lay.ligament_params)
     assert (expected != 0).sum() == 5
-    np.testing.assert_array_equal(mdl.ligament_reader(lay)(d), expected)
+    np.testing.assert_array_equal(mdl.LigamentReader(lay)(d), expected)
 
 
 def test_knee_and_ankle_ligament_limits(mj):
