@@ -4,9 +4,10 @@
     obs = env.reset(seed=3)                     # (41,) float64: the graded course of seed 3
     obs, reward, done, info = env.step(np.full(18, 0.5))
 
-The same MJCF, physics step (``model.control_step``), observation and reward (``l2r_jax.task``) as
-the MJX ``RunEnv``; a test checks the two agree. Without ``seed`` or ``obstacles``, ``reset`` draws a
-seed; courses follow ``obstacles_2017``, the grader's numpy draw.
+The same MJCF and physics step (``model.control_step``) as the MJX ``RunEnv``; the observation
+(gathered from MuJoCo's arrays in one numpy call) and the reward (on Python floats) are tested
+equal to ``l2r_jax.task``'s, and a test checks the two envs agree. Without ``seed`` or
+``obstacles``, ``reset`` draws a seed; courses follow ``obstacles_2017``, the grader's numpy draw.
 """
 
 from __future__ import annotations
@@ -19,12 +20,21 @@ import numpy as np
 
 from l2r_jax import model as mdl
 from l2r_jax.obstacles import num_obstacles, obstacles_2017
-from l2r_jax.task import (CONTROL_DT, FALL_HEIGHT, EnvConfig, collision_radii, fill_slots, observation, reward,
-                          strength_scale)
+from l2r_jax.task import (CONTROL_DT, FALL_HEIGHT, LIGAMENT_PENALTY, NO_OBSTACLE, EnvConfig, collision_radii,
+                          fill_slots, strength_scale)
 
 
 _UNSTABLE = np.array([mujoco.mjtWarning.mjWARN_BADQPOS, mujoco.mjtWarning.mjWARN_BADQVEL,
                       mujoco.mjtWarning.mjWARN_BADQACC], dtype=int)
+
+
+def _observation_gather(m: mujoco.MjModel, lay: mdl.Layout) -> np.ndarray:
+    """(41,) indices into concatenate(qpos, qvel, xpos.ravel(), com (3,), com velocity (3,),
+    strength (2,), next obstacle (3,)) that give ``task.observation``'s layout."""
+    v, com = m.nq, m.nq + m.nv + 3 * m.nbody
+    bodies = m.nq + m.nv + (3 * lay.observed_bodies[:, None] + np.arange(2)).ravel()
+    return np.concatenate([lay.qpos[:3], v + lay.qvel[:3], lay.qpos[3:], v + lay.qvel[3:],
+                           com + np.array([0, 1, 3, 4]), bodies, com + 6 + np.arange(5)])
 
 
 class CpuRunEnv:
@@ -44,6 +54,8 @@ class CpuRunEnv:
         self.strength = np.ones(2)
         self.steps = 0
         self._obs = None
+        self._gather = _observation_gather(m, self.layout)
+        self._ahead = []
 
     def reset(self, seed: int | None = None, obstacles=None, strength=None) -> np.ndarray:
         """Default pose at rest; the course of ``seed`` (graded draw) or the given one."""
@@ -55,6 +67,7 @@ class CpuRunEnv:
         self.obstacles, self.active = fill_slots(np, np.asarray(obstacles, dtype=float).reshape(-1, 3), self.n_slots)
         self.strength = np.ones(2) if strength is None else np.asarray(strength, dtype=float).reshape(2)
         self._apply_course()
+        self._ahead = [(x + r, [x, y, r]) for (x, y, r), on in zip(self.obstacles.tolist(), self.active.tolist()) if on]
         m, d = self.model, self.data
         mujoco.mj_resetDataKeyframe(m, d, 0)
         d.mocap_pos[self.layout.obstacle_mocap] = np.c_[self.obstacles[:, :2], np.zeros(self.n_slots)]
@@ -73,10 +86,23 @@ class CpuRunEnv:
             m.geom_size[self.layout.obstacle_geoms, 0] = collision_radii(np, self.obstacles, self.active)
 
     def _observe(self) -> np.ndarray:
-        m, d, lay = self.model, self.data, self.layout
+        """``task.observation`` (a test checks the two equal), as one gather from MuJoCo's arrays."""
+        m, d, root = self.model, self.data, self.layout.human_root
         mujoco.mj_subtreeVel(m, d)  # subtree_linvel[pelvis] is mdl.com_velocity of the human (a test checks)
-        return observation(np, d.qpos, d.qvel, d.xpos, d.subtree_com[lay.human_root],
-                           d.subtree_linvel[lay.human_root], self.obstacles, self.active, self.strength, lay)
+        nxt = self.obstacles_ahead(float(d.qpos[self.layout.qpos[1]]), 1) or [NO_OBSTACLE]
+        return np.concatenate((d.qpos, d.qvel, d.xpos.ravel(), d.subtree_com[root], d.subtree_linvel[root],
+                               self.strength, nxt[0]))[self._gather]
+
+    def obstacles_ahead(self, pelvis_x: float, n: int) -> list[list[float]]:
+        """The first ``n`` active obstacles with x + radius >= ``pelvis_x``, in x order, as
+        [x - pelvis_x, y, radius] (m): what the observations see ahead."""
+        rows = []
+        for end, (x, y, r) in self._ahead:
+            if end >= pelvis_x:
+                rows.append([x - pelvis_x, y, r])
+                if len(rows) == n:
+                    break
+        return rows
 
     def ligament_torques(self) -> np.ndarray:
         """(6,) N m, hip, knee, ankle right then left."""
@@ -114,7 +140,8 @@ class CpuRunEnv:
                                                             + np.add.reduce(d.act))
         if finite:
             self._obs = self._observe()
-            rew = float(reward(np, d.qpos[lay.qpos[1]] - x_before, self.ligament_torques())[0])
+            # task.reward on Python floats (a test checks the two equal): progress - 1e-7 |torques|
+            rew = float(d.qpos[lay.qpos[1]] - x_before) - LIGAMENT_PENALTY * math.hypot(*self._ligaments(d))
         else:
             rew = 0.0
         fell = self._obs[2] < FALL_HEIGHT

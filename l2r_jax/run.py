@@ -29,7 +29,7 @@ import numpy as np
 from l2r_jax.cpu_env import CpuRunEnv
 from l2r_jax.policy import Policy, PolicyFileError, load_policy
 from l2r_jax.task import CONTROL_DT, FALL_HEIGHT, EnvConfig
-from l2r_jax.transform import transformed_observation
+from l2r_jax.transform import N_OBSTACLES_AHEAD, transformed57_one
 
 _DEFAULTS = EnvConfig()
 
@@ -70,7 +70,7 @@ def policy_observation(layout: str, raw: np.ndarray, prev_raw: np.ndarray, env: 
     if layout == "raw41":
         return raw
     if layout == "transformed57":
-        return transformed_observation(np, raw, prev_raw, env.obstacles, env.active)
+        return transformed57_one(raw, prev_raw, env.obstacles_ahead(float(raw[1]), N_OBSTACLES_AHEAD))
     raise ValueError(f"unknown observation layout {layout!r}")
 
 

@@ -89,6 +89,15 @@ def transformed_observation(xp, obs, prev_obs, obstacles, active, dt=CONTROL_DT)
     return xp.concatenate([kept, velocity, obs[..., _STRENGTHS], nearest], axis=-1)
 
 
+def transformed57_one(obs: np.ndarray, prev_obs: np.ndarray, ahead: list, dt: float = CONTROL_DT) -> np.ndarray:
+    """``transformed_observation`` of one (41,) numpy observation in a few numpy calls (the CPU
+    runner's, where each call counts; a test checks the two equal): ``ahead``, up to three rows
+    [x - pelvis x, y, radius] (m) of the obstacles ahead in x order (``CpuRunEnv.obstacles_ahead``)."""
+    rows = ahead[:N_OBSTACLES_AHEAD] + [NO_OBSTACLE] * (N_OBSTACLES_AHEAD - len(ahead))
+    return np.concatenate((np.where(RELATIVE_MASK, obs - obs[1], obs)[KEPT_INDEX],
+                           (obs[VELOCITY_INDEX] - prev_obs[VELOCITY_INDEX]) / dt, obs[_STRENGTHS], np.ravel(rows)))
+
+
 def _mirror_name(name: str) -> str:
     return "_".join({"l": "r", "r": "l"}.get(t, t) for t in name.split("_"))
 

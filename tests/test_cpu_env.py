@@ -6,12 +6,14 @@ from pathlib import Path
 
 import jax
 import jax.numpy as jnp
+import mujoco
 import numpy as np
 import pytest
 
 from l2r_jax import model as mdl
 from l2r_jax.cpu_env import CpuRunEnv
 from l2r_jax.obstacles import obstacles_2017
+from l2r_jax.task import observation, reward
 
 
 def test_imports_no_jax():
@@ -87,3 +89,46 @@ def test_observed_centre_of_mass_velocity_is_the_shared_definition():
     com_vel = mdl.com_velocity(np, d.cvel[b], d.xipos[b], d.subtree_com[lay.human_root], m.body_mass[b])
     assert np.abs(com_vel[:2]).max() > 0.05
     np.testing.assert_allclose(obs[20:22], com_vel[:2], rtol=0, atol=1e-12)
+
+
+@pytest.mark.parametrize("difficulty, max_obstacles", [(0, 3), (2, 10)])
+def test_observation_equals_the_shared_definition(difficulty, max_obstacles):
+    """CpuRunEnv gathers the observation from MuJoCo's arrays in one step; it is ``task.observation``
+    bit for bit, while walking and with the pelvis moved before, among and past the obstacles."""
+    env = CpuRunEnv(difficulty=difficulty, max_obstacles=max_obstacles)
+    obs = env.reset(seed=3)
+    m, d, lay = env.model, env.data, env.layout
+
+    def shared():
+        return observation(np, d.qpos, d.qvel, d.xpos, d.subtree_com[lay.human_root],
+                           d.subtree_linvel[lay.human_root], env.obstacles, env.active, env.strength, lay)
+
+    seen = []
+    for a in np.random.default_rng(3).uniform(0, 1, (20, 18)):
+        np.testing.assert_array_equal(obs, shared())
+        seen.append(obs[38:])
+        obs, *_ = env.step(a)
+    for x in np.linspace(-1.0, env.obstacles[:, 0].max(initial=0.0) + 1.0, 60):
+        d.qpos[lay.qpos[1]] = x
+        mujoco.mj_forward(m, d)
+        obs = env._observe()
+        np.testing.assert_array_equal(obs, shared())
+        seen.append(obs[38:])
+    next_obstacles = {tuple(s[1:]) for s in seen}  # (y, radius) of the next obstacle, or (0, 0) for none
+    assert len(next_obstacles) == (1 if difficulty == 0 else env.active.sum() + 1)
+
+
+def test_reward_is_the_shared_definition():
+    """Progress of the pelvis (m) less 1e-7 times the ligament torques' norm (N m), as ``task.reward``."""
+    env = CpuRunEnv()
+    env.reset(seed=2)
+    penalties = []
+    for a in np.random.default_rng(2).uniform(0, 1, (60, 18)):
+        x_before = env.data.qpos[env.layout.qpos[1]]
+        _, r, done, _ = env.step(a)
+        expected, penalty = reward(np, env.data.qpos[env.layout.qpos[1]] - x_before, env.ligament_torques())
+        assert r == pytest.approx(float(expected), rel=0, abs=1e-15)
+        penalties.append(penalty)
+        if done:
+            break
+    assert max(penalties) > 1e-6  # ligaments engaged: > 10 N m

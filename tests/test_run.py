@@ -12,8 +12,9 @@ import pytest
 
 from l2r_jax.obstacles import obstacles_2017
 from l2r_jax.policy import load_policy, save_policy
-from l2r_jax.run import main, make_env, run_episode
-from l2r_jax.transform import OBS_LAYOUTS
+from l2r_jax.cpu_env import CpuRunEnv
+from l2r_jax.run import main, make_env, policy_observation, run_episode
+from l2r_jax.transform import OBS_LAYOUTS, transformed_observation
 
 ROOT = Path(__file__).resolve().parent.parent
 # subprocess.run forks and execs at once: safe, though JAX (once initialized) warns of any fork.
@@ -43,6 +44,26 @@ def policy_files(tmp_path_factory):
 
 def _lines(out: str):
     return [json.loads(line) for line in out.strip().splitlines()]
+
+
+def test_transformed57_is_the_shared_transform():
+    """The runner's transformed57 (a few numpy calls, obstacles ahead from the env) is
+    ``transform.transformed_observation`` bit for bit, with the pelvis before, among and past
+    the obstacles of a course, and on a course with no obstacle slots."""
+    for env in (CpuRunEnv(difficulty=2, max_obstacles=10), CpuRunEnv()):
+        prev = env.reset(seed=4)
+        rng = np.random.default_rng(4)
+        xs = np.linspace(-1.0, env.obstacles[:, 0].max(initial=0.0) + 1.0, 80)
+        seen = set()
+        for x in xs:
+            raw = prev + rng.normal(0, 0.01, prev.shape)
+            raw[1] = x
+            got = policy_observation("transformed57", raw, prev, env)
+            np.testing.assert_array_equal(got, transformed_observation(np, raw, prev, env.obstacles, env.active))
+            seen.add(tuple(got[48:57:3] == 100.0))  # which of the three obstacle rows are padding
+            prev = raw
+        assert seen == ({(False,) * 3, (False, False, True), (False, True, True), (True,) * 3}
+                        if env.n_slots else {(True,) * 3})
 
 
 def test_cli_prints_one_line_per_episode_and_a_summary(policy_files, capsys):
