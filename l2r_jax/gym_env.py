@@ -28,8 +28,9 @@ import numpy as np
 from gymnasium import spaces
 
 from l2r_jax.cpu_env import CpuRunEnv
+from l2r_jax.run import policy_observation
 from l2r_jax.task import CONTROL_DT, FALL_HEIGHT
-from l2r_jax.transform import OBS_LAYOUTS, transformed_observation
+from l2r_jax.transform import OBS_LAYOUTS
 
 ENV_ID = "L2R-v0"
 
@@ -60,10 +61,7 @@ class L2REnv(gym.Env):
         self._renderer = None
 
     def _observation(self) -> np.ndarray:
-        if self.obs_layout == "raw41":
-            return self._raw.astype(np.float32)
-        return transformed_observation(np, self._raw, self._prev, self.sim.obstacles,
-                                       self.sim.active).astype(np.float32)
+        return policy_observation(self.obs_layout, self._raw, self._prev, self.sim).astype(np.float32)
 
     def _info(self, **extra) -> dict[str, Any]:
         return {"course_seed": self._course_seed, "steps": self.sim.steps, "pelvis_x": float(self._raw[1]),

@@ -10,6 +10,7 @@ from __future__ import annotations
 import dataclasses
 import operator
 from pathlib import Path
+
 import mujoco
 import numpy as np
 
