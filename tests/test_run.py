@@ -10,9 +10,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from l2r_jax.cpu_env import CpuRunEnv
 from l2r_jax.obstacles import obstacles_2017
 from l2r_jax.policy import load_policy, save_policy
-from l2r_jax.cpu_env import CpuRunEnv
 from l2r_jax.run import main, make_env, policy_observation, run_episode
 from l2r_jax.transform import OBS_LAYOUTS, transformed_observation
 
