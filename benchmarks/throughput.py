@@ -33,6 +33,7 @@ LEVERS = [  # (label, RunEnv settings, physics options changed for profiling onl
     ("implicitfast, 2.5 ms, and 4 solver iterations", dict(solver_iterations=4),
      dict(integrator=int(mujoco.mjtIntegrator.mjINT_IMPLICITFAST), timestep=0.0025)),
     ("difficulty 2, 10 obstacles (40 more contact pairs)", dict(difficulty=2, max_obstacles=10), {}),
+    ("JAX's default matmul precision (TF32 on H100; default exact float32)", dict(physics_precision="default"), {}),
 ]
 
 

@@ -32,8 +32,8 @@ from mujoco import mjx
 
 from l2r_jax import model as mdl
 from l2r_jax.obstacles import num_obstacles, sample_course
-from l2r_jax.task import (CONTROL_DT, FALL_HEIGHT, OBS_SIZE, EnvConfig, collision_radii, fill_slots, observation,
-                          reward, strength_scale)
+from l2r_jax.task import (CONTROL_DT, FALL_HEIGHT, OBS_SIZE, PHYSICS_PRECISIONS, EnvConfig, collision_radii,
+                          fill_slots, observation, reward, strength_scale)
 
 
 @struct.dataclass
@@ -98,6 +98,10 @@ class RunEnv(Env):
 
     def reset(self, rng: jax.Array, obstacles=None, strength=None) -> State:
         """Default pose at rest, activations 0.05, a new course (see ``make_course``)."""
+        with jax.default_matmul_precision(PHYSICS_PRECISIONS[self.config.physics_precision]):
+            return self._reset(rng, obstacles, strength)
+
+    def _reset(self, rng: jax.Array, obstacles=None, strength=None) -> State:
         key_course, key_next = jax.random.split(rng)
         course = self.make_course(key_course, obstacles, strength)
         data = self._place_obstacles(self._data0, course)
@@ -164,6 +168,11 @@ class RunEnv(Env):
         return mdl.ligament_torques(jnp, data.qpos[lay.qpos[3:]], data.qvel[lay.qvel[3:]], self._lig_params)
 
     def step(self, state: State, action: jax.Array) -> State:
+        """One 10 ms control step; matrix products at ``config.physics_precision``."""
+        with jax.default_matmul_precision(PHYSICS_PRECISIONS[self.config.physics_precision]):
+            return self._step(state, action)
+
+    def _step(self, state: State, action: jax.Array) -> State:
         lay = self.layout
         info = state.info
         course = info["course"]

@@ -18,6 +18,7 @@ OBS_SIZE = 41
 # Muscles scaled by the (left, right) strengths: iliopsoas_r is 3; the 2017 grader scaled
 # muscle 11 (glut_max_l) instead of iliopsoas_l (12).
 RIGHT_PSOAS, LEFT_PSOAS_2017, LEFT_PSOAS = 3, 11, 12
+PHYSICS_PRECISIONS = {"float32": "float32", "default": None}  # -> jax.default_matmul_precision
 
 
 @dataclasses.dataclass(frozen=True)
@@ -32,6 +33,9 @@ class EnvConfig:
     solver_iterations: int | None = None  # override the MJCF's constraint solver iterations
     ls_iterations: int | None = None  # override the MJCF's line-search iterations
     model_path: str | None = None  # MJCF; default: models/gait9dof18musc.xml
+    # MJX only: matrix products of the physics and observation in "float32" (exact), or JAX's
+    # "default" (TensorFloat32 on recent NVIDIA GPUs, e.g. H100: 10-bit mantissas; README, Fidelity)
+    physics_precision: str = "float32"
 
     def __post_init__(self):
         if self.difficulty not in (0, 1, 2):
@@ -44,6 +48,9 @@ class EnvConfig:
             v = getattr(self, name)
             if v is not None and (not isinstance(v, int) or v < 1):
                 raise ValueError(f"{name} must be a positive int or None, got {v!r}")
+        if self.physics_precision not in PHYSICS_PRECISIONS:
+            raise ValueError(f"physics_precision must be one of {sorted(PHYSICS_PRECISIONS)}, "
+                             f"got {self.physics_precision!r}")
         if self.model_path is not None and not Path(self.model_path).is_file():
             raise ValueError(f"model_path {self.model_path!r} is not a file")
 

@@ -11,7 +11,10 @@ epochs of whole updates, see ``_train_ppo``), and around them, the same for ever
   same numbers as a run that was never interrupted; PPO saves networks and normalizer, and
   resume is a warm start (``_train_ppo``);
 - ``run_dir/policy.npz`` (``l2r_jax.policy``, no pickle) and ``run_dir/learning_curve.png`` at
-  the end; ``run_dir/config.json``, the resolved configuration.
+  the end; ``run_dir/config.json``, the resolved configuration;
+- ``run_dir/policy_best.npz``: the policy of the evaluation with the greatest mean distance in
+  the longest evaluation episodes (1000 control steps by default), rewritten whenever an
+  evaluation beats it (off-policy learning curves peak and fall back: README, Training).
 
 Steps count env steps of all envs (transitions), as the report does.
 """
@@ -33,6 +36,7 @@ import numpy as np
 
 from l2r_jax import ddpg, naf, offpolicy, parallel, ppo
 from l2r_jax.evaluate import EPISODE_STEPS, eval_metric_names, make_evaluate
+from l2r_jax.task import PHYSICS_PRECISIONS
 from l2r_jax.transform import OBS_LAYOUTS
 from l2r_jax.wrappers import make_env
 
@@ -60,8 +64,12 @@ class EnvSettings:
     frame_skip: int = 1  # control steps (10 ms) per action
     quirks_2017: bool = True
     max_episode_steps: int = 1000
+    physics_precision: str = "float32"  # or "default": JAX's, TensorFloat32 on H100 (RunEnv's EnvConfig)
 
     def __post_init__(self):
+        if self.physics_precision not in PHYSICS_PRECISIONS:
+            raise ValueError(f"env.physics_precision must be one of {sorted(PHYSICS_PRECISIONS)}, "
+                             f"got {self.physics_precision!r}")
         if self.obs not in OBS_LAYOUTS:
             raise ValueError(f"env.obs must be one of {sorted(OBS_LAYOUTS)}, got {self.obs!r}")
         if self.frame_skip < 1:
@@ -210,6 +218,7 @@ def _prepare_run_dir(cfg: TrainConfig, name: str) -> Path:
         if not (run_dir / "checkpoints").is_dir():
             raise RunDirError(f"resume={cfg.resume}: no checkpoints/ folder there to resume from")
         saved = {"devices": 1, **json.loads((run_dir / "config.json").read_text())}  # older runs: one device
+        saved["env"] = {"physics_precision": "default", **saved.get("env", {})}  # older runs: JAX's precision
         mine = {**_jsonable(cfg), "devices": cfg.devices()}
         changed = [k for k in ("algo", "env", "num_envs", "steps_per_epoch", "seed", "devices")
                    if saved.get(k) != mine.get(k)]
@@ -229,7 +238,8 @@ def _prepare_run_dir(cfg: TrainConfig, name: str) -> Path:
 def _env(cfg: TrainConfig, auto_reset: bool):
     e = cfg.env
     return make_env(obs=e.obs, frame_skip=e.frame_skip, difficulty=e.difficulty, max_obstacles=e.max_obstacles,
-                    quirks_2017=e.quirks_2017, max_episode_steps=e.max_episode_steps, auto_reset=auto_reset)
+                    quirks_2017=e.quirks_2017, max_episode_steps=e.max_episode_steps, auto_reset=auto_reset,
+                    physics_precision=e.physics_precision)
 
 
 def export_policy(path: Path, cfg: TrainConfig, agent, agent_state, normalizer, info: dict):
@@ -285,6 +295,25 @@ def _unpack(packed: dict, template):
                                      for i, x in enumerate(leaves)])
 
 
+BEST_POLICY = "policy_best.npz"
+
+
+def best_key(cfg: TrainConfig) -> str:
+    """The evaluation metric that picks ``policy_best.npz``: distance in the longest episodes."""
+    return f"eval/distance_m_{max(cfg.eval_episode_steps)}"
+
+
+def _best_so_far(path: Path | None) -> float:
+    """The distance that selected an existing best-policy file (-inf without one): on resume
+    the file is replaced only by a better evaluation."""
+    if path is None or not path.exists():
+        return -math.inf
+    from l2r_jax.policy import load_policy
+
+    info = load_policy(path).info
+    return float(info.get(info.get("selected_by", ""), -math.inf))
+
+
 def _due(before: int, after: int, every: int) -> bool:
     return after // every > before // every
 
@@ -319,11 +348,15 @@ def _restore(manager, steps: int, init):
 
 class _Epochs:
     """What happens after each epoch, for every algorithm: the metrics row, evaluation and
-    checkpoint when due, the progress bar, the time limit."""
+    checkpoint when due, the best policy (to ``best_path``, if given), the progress bar, the
+    time limit."""
 
-    def __init__(self, cfg: TrainConfig, log: RunLog, manager, evaluate, steps: int, total: int, wall0: float):
+    def __init__(self, cfg: TrainConfig, log: RunLog, manager, evaluate, steps: int, total: int, wall0: float,
+                 best_path: Path | None = None):
         self.cfg, self.log, self.manager, self.evaluate = cfg, log, manager, evaluate
         self.steps, self.total = steps, total
+        self.best_path = best_path if _leader() else None
+        self.best = _best_so_far(self.best_path)
         self.t_start = time.perf_counter() - wall0
         self.bar = _progress(cfg, total, steps)
         self.distance = float("nan")
@@ -331,14 +364,16 @@ class _Epochs:
     def done(self) -> bool:
         return self.steps >= self.total
 
-    def after(self, steps: int, row: dict[str, float], eval_params, checkpoint) -> bool:
-        """Log the epoch that reached ``steps``; ``checkpoint()`` is the tree to save when due.
-        Returns whether the run is over (steps reached, or out of time)."""
+    def after(self, steps: int, row: dict[str, float], eval_params, checkpoint, export=None) -> bool:
+        """Log the epoch that reached ``steps``; ``checkpoint()`` is the tree to save when due,
+        ``export(path, info)`` writes the current policy file. Returns whether the run is over
+        (steps reached, or out of time)."""
         cfg, before, self.steps = self.cfg, self.steps, steps
         wall = time.perf_counter() - self.t_start
         out_of_time = cfg.max_minutes is not None and wall >= 60 * cfg.max_minutes
         last = self.done() or out_of_time
-        if _due(before, steps, cfg.eval_every) or last:
+        evaluated = _due(before, steps, cfg.eval_every) or last
+        if evaluated:
             row = {**row, **{k: float(v) for k, v in jax.device_get(self.evaluate(eval_params)).items()}}
         self.log.write(steps, wall, row)
         bad = sorted(k for k, v in row.items() if not math.isfinite(v))
@@ -347,6 +382,10 @@ class _Epochs:
             raise TrainingDiverged(f"training diverged at {steps:,} env steps: {', '.join(bad)} not finite "
                                    f"(metrics.csv has the row); " + (f"the last checkpoint is at {kept:,}" if kept
                                                                      else "no checkpoint was written"))
+        if evaluated and self.best_path is not None and export is not None and row[best_key(cfg)] > self.best:
+            self.best = row[best_key(cfg)]
+            export(self.best_path, {"env_steps": steps, "selected_by": best_key(cfg),
+                                    **{k: v for k, v in row.items() if k.startswith("eval/")}})
         if _due(before, steps, cfg.checkpoint_every) or last:
             _save(self.manager, steps, {**checkpoint(), "wall_s": np.asarray(wall, np.float32)})
         self.distance = row.get("train/distance_m", self.distance)
@@ -412,7 +451,9 @@ def _train_offpolicy(cfg: TrainConfig, run_dir: Path):
                            *[k for k in metric_names if k.startswith("train/")],
                            *eval_metric_names(cfg.eval_episode_steps)], resume_step)
     total = math.ceil(cfg.total_steps / cfg.steps_per_call) * cfg.steps_per_call
-    run = _Epochs(cfg, log, manager, evaluate, int(one(state.env_steps)), total, float(ckpt["wall_s"]))
+    run = _Epochs(cfg, log, manager, evaluate, int(one(state.env_steps)), total, float(ckpt["wall_s"]),
+                  run_dir / BEST_POLICY)
+    export = lambda path, info: export_policy(path, cfg, agent, one(state.agent), one(state.normalizer), info)
     try:
         over = run.done()
         while not over:
@@ -425,12 +466,11 @@ def _train_offpolicy(cfg: TrainConfig, run_dir: Path):
                 row["train/distance_m"] = float(m["episode_distance_sum"] / m["episodes"])
                 row["train/steps"] = float(m["episode_steps_sum"] / m["episodes"]) * cfg.env.frame_skip
             over = run.after(int(one(state.env_steps)), row, (agent.policy_params(one(state.agent)),
-                                                               one(state.normalizer)), lambda: {"state": state})
+                                                               one(state.normalizer)), lambda: {"state": state}, export)
     finally:
         run.close()
     if _leader():
-        export_policy(run_dir / "policy.npz", cfg, agent, one(state.agent), one(state.normalizer),
-                      info=_export_info(run_dir, run.steps))
+        export(run_dir / "policy.npz", _export_info(run_dir, run.steps))
 
 
 def _train_ppo(cfg: TrainConfig, run_dir: Path):
@@ -459,10 +499,14 @@ def _train_ppo(cfg: TrainConfig, run_dir: Path):
     num_epochs = max(1, min(math.ceil(remaining / min(cfg.eval_every, cfg.checkpoint_every)),
                             math.ceil(remaining / cfg.algo.steps_per_update)))
     run = _Epochs(cfg, log, manager, evaluate, start,
-                  start + (cfg.algo.planned_steps(remaining, num_epochs) if remaining else 0), wall0)
+                  start + (cfg.algo.planned_steps(remaining, num_epochs) if remaining else 0), wall0,
+                  run_dir / BEST_POLICY)
+    export = lambda params: lambda path, info: ppo.export_ppo_policy(path, params, cfg.algo, _jsonable(cfg.env),
+                                                                       cfg.env.obs, info=info)
 
     def progress(step, metrics, brax_params):
-        return run.after(start + step, metrics, tuple(brax_params[:2]), lambda: {"params": tuple(brax_params)})
+        return run.after(start + step, metrics, tuple(brax_params[:2]), lambda: {"params": tuple(brax_params)},
+                         export(tuple(brax_params)))
 
     try:
         if not run.done():
@@ -471,8 +515,7 @@ def _train_ppo(cfg: TrainConfig, run_dir: Path):
                                    restore_params=params, max_devices=cfg.devices()).params
     finally:
         run.close()
-    ppo.export_ppo_policy(run_dir / "policy.npz", params, cfg.algo, _jsonable(cfg.env), cfg.env.obs,
-                          info=_export_info(run_dir, run.steps))
+    export(params)(run_dir / "policy.npz", _export_info(run_dir, run.steps))
 
 
 def _progress(cfg: TrainConfig, total: int, done: int):

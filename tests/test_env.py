@@ -4,6 +4,7 @@ from pathlib import Path
 
 import brax.envs.base
 import jax
+import jax.extend
 import jax.numpy as jnp
 import mujoco
 import numpy as np
@@ -25,6 +26,31 @@ def test_implements_brax_env(flat):
     assert isinstance(env, brax.envs.base.Env)
     assert (env.observation_size, env.action_size, env.backend, env.dt) == (41, 18, "mjx", 0.01)
     assert env.n_substeps * env.mj_model.opt.timestep == pytest.approx(0.01)
+
+
+def dot_precisions(jaxpr) -> list:
+    """The ``precision`` of every matrix product in a jaxpr, sub-jaxprs (scan, cond, ...) included."""
+    out = []
+    for eqn in jaxpr.eqns:
+        if eqn.primitive.name == "dot_general":
+            out.append(eqn.params["precision"])
+        for sub in jax.extend.core.jaxprs_in_params(eqn.params):
+            out += dot_precisions(sub)
+    return out
+
+
+def test_physics_matrix_products_are_exact_float32_unless_asked_otherwise(flat):
+    """On an H100 JAX's default precision multiplies float32 matrices in TensorFloat32 (10-bit
+    mantissas); RunEnv asks for full float32 in reset and step, auto-reset included."""
+    highest = (jax.lax.Precision.HIGHEST, jax.lax.Precision.HIGHEST)
+    state = flat.env.reset(jax.random.PRNGKey(0))
+    step = dot_precisions(jax.make_jaxpr(flat.env.step)(state, jnp.zeros(18)).jaxpr)
+    reset = dot_precisions(jax.make_jaxpr(flat.env.reset)(jax.random.PRNGKey(0)).jaxpr)
+    assert len(step) > 10 and set(step) == {highest} and set(reset) <= {highest}
+    fast = l2r_jax.RunEnv(physics_precision="default")
+    assert highest not in dot_precisions(jax.make_jaxpr(fast.step)(state, jnp.zeros(18)).jaxpr)
+    with pytest.raises(ValueError, match="physics_precision must be one of"):
+        l2r_jax.RunEnv(physics_precision="tf32")
 
 
 @pytest.mark.parametrize("name", ["flat", "round2"])

@@ -22,7 +22,7 @@ TINY = dataclasses.replace(ppo.PRESETS["ppo_report"], unroll_length=5, batch_siz
 NUM_ENVS = 4
 EPISODE = 20  # control steps
 ENV_SETTINGS = {"difficulty": 0, "max_obstacles": 3, "obs": "transformed57", "frame_skip": 2, "quirks_2017": True,
-                "max_episode_steps": EPISODE}
+                "max_episode_steps": EPISODE, "physics_precision": "float32"}
 
 
 def finite(tree):
@@ -78,7 +78,7 @@ def test_train_py_path_logs_evaluates_and_checkpoints_like_ddpg(runs):
             assert np.isfinite(r[key]), key
     assert 0 < rows[-1]["train/steps"] <= EPISODE and rows[-1]["train/steps"] % 2 == 0  # control steps, 2 per env step
     assert np.isfinite(rows[-1]["train/distance_m"]) and 0 < rows[-1][f"eval/steps_{EPISODE}"] <= EPISODE
-    assert {"config.json", "policy.npz", "learning_curve.png", "tb"} <= {p.name for p in run_dir.iterdir()}
+    assert {"config.json", "policy.npz", "policy_best.npz", "learning_curve.png", "tb"} <= {p.name for p in run_dir.iterdir()}
 
 
 def test_resume_warm_starts_from_the_last_checkpoint_and_continues_the_log(runs):

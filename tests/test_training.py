@@ -1,6 +1,7 @@
 """Training: replay buffer, normalizer, DDPG's update, the driver's outputs, exact resume, train.py."""
 
 import dataclasses
+import json
 import os
 import signal
 import subprocess
@@ -14,7 +15,7 @@ import numpy as np
 import pytest
 
 from l2r_jax import ddpg, normalizer, offpolicy, replay, training
-from l2r_jax.policy import load_policy
+from l2r_jax.policy import load_policy, save_policy
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -144,7 +145,8 @@ def tiny_run(tmp_path_factory, compile_cache):
 
 def test_a_run_writes_metrics_checkpoints_policy_and_curve(tiny_run):
     names = {p.name for p in tiny_run.iterdir()}
-    assert {"config.json", "metrics.csv", "policy.npz", "learning_curve.png", "checkpoints", "tb"} <= names
+    assert {"config.json", "metrics.csv", "policy.npz", "policy_best.npz", "learning_curve.png", "checkpoints",
+            "tb"} <= names
     metrics = training.read_metrics(tiny_run)
     assert [r["env_steps"] for r in metrics] == list(range(40, 401, 40))
     assert {"wall_s", "perf/env_steps_per_s", "train/critic_loss", "train/actor_loss"} <= set(metrics[-1])
@@ -169,6 +171,41 @@ def test_exported_policy_runs_in_numpy_like_the_actor(tiny_run):
     obs = np.random.default_rng(0).normal(size=(6, 57)).astype(np.float32)
     expected = agent.policy(agent.policy_params(restored["state"].agent), jnp.asarray(obs))
     np.testing.assert_allclose(policy(obs), expected, atol=1e-5)
+
+
+def test_policy_best_is_the_policy_of_the_best_evaluation(tiny_run):
+    evals = [r for r in training.read_metrics(tiny_run) if "eval/distance_m_20" in r]
+    best = max(evals, key=lambda r: r["eval/distance_m_20"])  # the first of equals: only a better one replaces it
+    policy = load_policy(tiny_run / "policy_best.npz", obs_layout="transformed57")
+    assert policy.info["env_steps"] == best["env_steps"] and policy.info["selected_by"] == "eval/distance_m_20"
+    assert policy.info["eval/distance_m_20"] == pytest.approx(best["eval/distance_m_20"], rel=1e-5)
+
+
+def test_the_best_policy_is_replaced_only_by_a_better_evaluation_also_after_a_resume(tmp_path):
+    cfg = tiny_config(tmp_path, eval_every=10, checkpoint_every=10 ** 6)
+    written = []
+
+    def export(path, info):
+        written.append(info["env_steps"])
+        save_policy(path, [(np.zeros((57, 18)), np.zeros(18))], algo="ddpg", obs_layout="transformed57",
+                    activation="relu", output="sigmoid", env={}, info=info)
+
+    def epochs(resume_step):
+        manager, _ = training._checkpoints(cfg, tmp_path)
+        log = training.RunLog(tmp_path, ["perf/env_steps_per_s", "eval/distance_m_20"], resume_step)
+        return training._Epochs(cfg, log, manager, evaluate=lambda d: {"eval/distance_m_20": d}, steps=resume_step or 0,
+                                total=100, wall0=0.0, best_path=tmp_path / training.BEST_POLICY)
+
+    for resume_step, distances in ((None, {10: 1.0, 20: 3.0, 30: 2.0}), (30, {40: 3.0, 50: 3.5})):
+        run = epochs(resume_step)
+        try:
+            for steps, d in distances.items():
+                run.after(steps, {"perf/env_steps_per_s": 1.0}, d, lambda: {"x": jnp.ones(2)}, export)
+        finally:
+            run.close()
+    assert written == [10, 20, 50]
+    assert load_policy(tmp_path / training.BEST_POLICY).info == {"env_steps": 50, "selected_by": "eval/distance_m_20",
+                                                                "eval/distance_m_20": 3.5}
 
 
 def test_a_non_finite_loss_stops_the_run_before_its_checkpoint(tmp_path):
@@ -214,6 +251,17 @@ def test_resume_refuses_changed_settings(tiny_run):
         training.train(cfg)
 
 
+def test_runs_from_before_physics_precision_resume_with_jax_s_default_precision(tmp_path):
+    saved = training._jsonable(tiny_config(tmp_path))
+    del saved["env"]["physics_precision"]  # config.json of a run from before the setting
+    (tmp_path / "config.json").write_text(json.dumps(saved))
+    (tmp_path / "checkpoints").mkdir()
+    old = training.EnvSettings(physics_precision="default")
+    assert training._prepare_run_dir(tiny_config(None, resume=str(tmp_path), env=old), "ddpg") == tmp_path
+    with pytest.raises(training.RunDirError, match="env differ"):
+        training._prepare_run_dir(tiny_config(None, resume=str(tmp_path)), "ddpg")
+
+
 def test_resume_after_a_kill_gives_the_same_run(tiny_run, tmp_path, compile_cache):
     """Kill train.py (SIGKILL) after its checkpoint at 80 steps, resume: the metrics and the
     policy equal those of the run that was never interrupted, bit for bit."""
@@ -234,10 +282,11 @@ def test_resume_after_a_kill_gives_the_same_run(tiny_run, tmp_path, compile_cach
     training.train(tiny_config(None, resume=str(run_dir)))
     strip = lambda rows: [{k: v for k, v in r.items() if k not in ("wall_s", "perf/env_steps_per_s")} for r in rows]
     assert strip(training.read_metrics(run_dir)) == strip(training.read_metrics(tiny_run))
-    a, b = np.load(run_dir / "policy.npz"), np.load(tiny_run / "policy.npz")
-    for key in a.files:
-        if key != "meta":
-            np.testing.assert_array_equal(a[key], b[key], err_msg=key)
+    for name in ("policy.npz", "policy_best.npz"):
+        a, b = np.load(run_dir / name), np.load(tiny_run / name)
+        for key in a.files:
+            if key != "meta":
+                np.testing.assert_array_equal(a[key], b[key], err_msg=f"{name}: {key}")
 
 
 # -- train.py --------------------------------------------------------------------------------------

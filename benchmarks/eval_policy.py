@@ -1,0 +1,69 @@
+"""An exported policy evaluated in MJX on the default device, as training evaluates, per physics precision.
+
+    python benchmarks/eval_policy.py runs/.../policy.npz [--envs 32] [--precisions float32 default]
+
+Runs ``l2r_jax.evaluate`` (the training evaluation: ``--envs`` envs from the courses of
+``--seed``, 500- and 1000-control-step episodes) on the policy file's env settings, with the
+policy itself evaluated by ``l2r_jax.policy`` in numpy (a host callback), so that only the
+simulation differs from the CPU runner (``python -m l2r_jax.run``). One row per
+``physics_precision`` (README, Fidelity); ``--json`` also writes the rows.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+
+import jax  # noqa: E402
+import jax.numpy as jnp  # noqa: E402
+
+from l2r_jax.evaluate import make_evaluate  # noqa: E402
+from l2r_jax.policy import load_policy  # noqa: E402
+from l2r_jax.run import env_settings  # noqa: E402
+from l2r_jax.wrappers import make_env  # noqa: E402
+
+
+def host_act(policy):
+    """``act(params, obs)`` for ``make_evaluate``: the numpy policy on the host, batched by vmap."""
+    def act(_, obs):
+        out = jax.ShapeDtypeStruct(obs.shape[:-1] + (policy.action_size,), jnp.float32)
+        return jax.pure_callback(policy, out, obs, vmap_method="expand_dims")
+    return act
+
+
+def main():
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("policy", type=Path)
+    p.add_argument("--envs", type=int, default=32)
+    p.add_argument("--seed", type=int, default=12345, help="courses (training's eval_seed by default)")
+    p.add_argument("--precisions", nargs="+", default=["float32", "default"])
+    p.add_argument("--json", type=Path)
+    args = p.parse_args()
+    policy = load_policy(args.policy)
+    s = env_settings(policy)
+    rows = []
+    print(f"{args.policy} on {jax.devices()[0].device_kind}, {args.envs} envs\n")
+    print("| physics_precision | distance, 500 steps (m) | steps survived | distance, 1000 steps (m) | steps survived | wall (s) |")
+    print("|---|---|---|---|---|---|")
+    for precision in args.precisions:
+        env = make_env(obs=policy.obs_layout, frame_skip=s["frame_skip"], difficulty=s["difficulty"],
+                       max_obstacles=s["max_obstacles"], quirks_2017=s["quirks_2017"],
+                       max_episode_steps=s["max_episode_steps"], auto_reset=False, physics_precision=precision)
+        evaluate = jax.jit(make_evaluate(env, host_act(policy), args.envs, args.seed, s["frame_skip"], (500, 1000)))
+        t = time.perf_counter()
+        m = {k: float(v) for k, v in jax.device_get(evaluate(None)).items()}
+        rows.append({"physics_precision": precision, "device": jax.devices()[0].device_kind, **m,
+                     "wall_s": time.perf_counter() - t})
+        print(f"| {precision} | {m['eval/distance_m_500']:.2f} | {m['eval/steps_500']:.0f} | "
+              f"{m['eval/distance_m_1000']:.2f} | {m['eval/steps_1000']:.0f} | {rows[-1]['wall_s']:.0f} |", flush=True)
+        if args.json:
+            args.json.write_text(json.dumps(rows, indent=2))
+
+
+if __name__ == "__main__":
+    main()
