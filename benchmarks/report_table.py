@@ -21,8 +21,9 @@ from pathlib import Path
 from train_curves import evaluations, train_run
 
 BUDGETS = (500_000, 1_000_000, 2_000_000, 4_000_000, 8_000_000)
+# ppo_report's num_envs must divide its 128 sequences per update
 RUNS = ("algo=ddpg_report num_envs=1024", "algo=ddpg num_envs=1024", "algo=naf_report num_envs=1024",
-        "algo=naf num_envs=1024", "algo=ppo_report num_envs=1024", "algo=ppo num_envs=4096")
+        "algo=naf num_envs=1024", "algo=ppo_report num_envs=128", "algo=ppo num_envs=4096")
 REPORT = {  # 500-step test episodes, m, by env steps ("<0": below zero)
     "DDPG (state transform)": dict(zip(BUDGETS, (0.37, 2.84, 4.93, 7.34))),
     "PPO": dict(zip(BUDGETS, ("<0", "<0", 0.99, 1.29, 1.07))),

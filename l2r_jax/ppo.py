@@ -24,7 +24,12 @@ Presets: ``PRESETS["ppo_report"]`` is the report's (2 x 64 policy and value nets
 lambda 0.95, batch 64), the rest from the PPO paper's MuJoCo settings, which those match: tanh,
 minibatches of 64 transitions, 2048 transitions per update, 10 epochs, Adam 3e-4, clip 0.2;
 ``PRESETS["ppo"]`` is for thousands of envs (MuJoCo
-Playground's locomotion PPO). See ``PPOConfig`` for how "batch" maps onto brax.
+Playground's locomotion PPO, with a normalizer warm-up and an alive bonus: ``PRESETS``). See
+``PPOConfig`` for how "batch" maps onto brax.
+
+Training-only additions to brax's PPO, both off in ``ppo_report``: ``normalizer_warmup``
+(``warmup_params``: the observation statistics fitted before the first update) and
+``alive_bonus`` / ``fall_penalty`` (``l2r_jax.wrappers.SurvivalShaping`` on the training env).
 """
 
 from __future__ import annotations
@@ -40,6 +45,7 @@ import numpy as np
 from brax.envs.base import Env, State, Wrapper
 
 from l2r_jax.compat import install_jax_shims_for_brax
+from l2r_jax.wrappers import SurvivalShaping
 
 ACTIVATIONS = ("swish", "relu", "tanh")  # those l2r_jax.policy runs; brax's default is swish
 _STATS = ("episode_metrics", "episode_done")
@@ -71,7 +77,16 @@ class PPOConfig:
     num_minibatches: int = 32  # minibatches (SGD steps) per epoch over the update's data
     num_updates_per_batch: int = 10  # epochs over each update's data
     normalize_obs: bool = True  # brax's running mean/std of observations (Welford)
+    # steps per env of the initial policy whose observations fit the normalizer before the first
+    # update (fresh runs only; counted as env steps); 0: brax's start, whose first update switches
+    # from raw observations to the statistics of its first unroll (train_ppo)
+    normalizer_warmup: int = 0
     reward_scale: float = 1.0  # brax reward_scaling: rewards (m) are multiplied by this in the loss
+    # m added to the training reward for each env step not ended by a fall, and subtracted once
+    # at a fall (l2r_jax.wrappers.SurvivalShaping); 0, 0: the graded reward. Evaluation always
+    # measures distance.
+    alive_bonus: float = 0.0
+    fall_penalty: float = 0.0
     max_grad_norm: float = 0.0  # global gradient-norm clipping; 0: none
     vf_loss_coefficient: float = 0.5
     normalize_advantage: bool = True
@@ -91,12 +106,16 @@ class PPOConfig:
         for name in ("learning_rate", "clipping_epsilon", "reward_scale"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"algo.{name} must be > 0, got {getattr(self, name)}")
-        for name in ("entropy_cost", "max_grad_norm", "vf_loss_coefficient"):
+        for name in ("entropy_cost", "max_grad_norm", "vf_loss_coefficient", "alive_bonus",
+                     "fall_penalty"):
             if not getattr(self, name) >= 0:
                 raise ValueError(f"algo.{name} must be >= 0, got {getattr(self, name)}")
         for name in ("unroll_length", "batch_size", "num_minibatches", "num_updates_per_batch"):
             if getattr(self, name) < 1:
                 raise ValueError(f"algo.{name} must be >= 1, got {getattr(self, name)}")
+        if self.normalizer_warmup < 0 or (self.normalizer_warmup and not self.normalize_obs):
+            raise ValueError(f"algo.normalizer_warmup must be >= 0, and 0 without algo.normalize_obs, got "
+                             f"{self.normalizer_warmup}")
 
     def check_num_envs(self, num_envs: int):
         """Raise ValueError unless ``num_envs`` divides ``sequences_per_update`` (each env unrolls an equal share)."""
@@ -105,9 +124,15 @@ class PPOConfig:
                              f"{self.batch_size} * {self.num_minibatches} = {self.sequences_per_update} "
                              "(sequences per update; each env unrolls an equal share)")
 
-    def planned_steps(self, total_steps: int, num_epochs: int) -> int:
-        """Env steps ``train_ppo`` runs for ``total_steps`` in ``num_epochs`` epochs of whole updates."""
-        return num_epochs * math.ceil(total_steps / (num_epochs * self.steps_per_update)) * self.steps_per_update
+    def warmup_steps(self, num_envs: int, restoring: bool = False) -> int:
+        """Env steps of the normalizer warm-up: ``normalizer_warmup * num_envs``, none when restoring."""
+        return 0 if restoring else self.normalizer_warmup * num_envs
+
+    def planned_steps(self, total_steps: int, num_epochs: int, warmup: int = 0) -> int:
+        """Env steps ``train_ppo`` runs for ``total_steps`` in ``num_epochs`` epochs of whole
+        updates after ``warmup`` steps of normalizer warm-up (``warmup_steps``), those included."""
+        updates = math.ceil(max(total_steps - warmup, 1) / (num_epochs * self.steps_per_update))
+        return warmup + num_epochs * updates * self.steps_per_update
 
     @property
     def sequences_per_update(self) -> int:
@@ -127,14 +152,17 @@ PRESETS = {
     # minibatch is batch_size sequences of unroll_length, so 4 x 16; 32 of them = 2048.
     "ppo_report": PPOConfig(),
     # Thousands of envs (e.g. 4096; num_envs must divide 512 * 32): MuJoCo Playground's locomotion
-    # PPO (unroll 20, 32 minibatches, 4 epochs, entropy 1e-2, Adam 3e-4, grad clip 1, obs
-    # normalization, 4 x 128 policy, 5 x 256 value, swish) with gamma 0.99 (0.97 there: 10 ms
-    # steps want a longer horizon) and reward scale 10 (per-step progress is ~1 cm), as our DDPG.
+    # PPO (unroll 20, 32 minibatches, 4 epochs, Adam 3e-4, grad clip 1, obs normalization,
+    # 4 x 128 policy, 5 x 256 value, swish) with gamma 0.99 (0.97 there: 10 ms steps want a
+    # longer horizon) and reward scale 10 (per-step progress is ~1 cm), as our DDPG; then, from
+    # CPU runs (README, Training): a normalizer warm-up of 100 steps per env (without it the first
+    # updates' KL reached 744 and the value loss 1e6), an alive bonus of 0.02 m per step (without
+    # it PPO learns to dive: +0.2 m in 60 steps) and no entropy bonus (1e-2 there).
     "ppo": PPOConfig(
         policy_hidden=(128, 128, 128, 128), value_hidden=(256, 256, 256, 256, 256), activation="swish",
-        gamma=0.99, gae_lambda=0.95, learning_rate=3e-4, entropy_cost=1e-2, clipping_epsilon=0.2, unroll_length=20,
-        batch_size=512, num_minibatches=32, num_updates_per_batch=4, normalize_obs=True, reward_scale=10.0,
-        max_grad_norm=1.0),
+        gamma=0.99, gae_lambda=0.95, learning_rate=3e-4, entropy_cost=0.0, clipping_epsilon=0.2, unroll_length=20,
+        batch_size=512, num_minibatches=32, num_updates_per_batch=4, normalize_obs=True, normalizer_warmup=100,
+        reward_scale=10.0, alive_bonus=0.02, max_grad_norm=1.0),
 }
 
 
@@ -225,6 +253,35 @@ def make_act(cfg: PPOConfig, obs_size: int, action_size: int = 18):
     return act
 
 
+def warmup_params(env: Env, cfg: PPOConfig, num_envs: int, key: jax.Array) -> tuple:
+    """(normalizer, policy, value): fresh networks (``init_params`` from ``key``) and brax's
+    normalizer fitted to the observations of ``cfg.normalizer_warmup`` steps of ``num_envs``
+    envs (auto-reset) run by their initial stochastic policy on raw observations, as brax's
+    first unroll runs it. Without this, brax's first update normalizes with the statistics of
+    its first unroll alone, envs a few steps from the same start, and observations of later
+    steps come out tens of standard deviations large."""
+    from brax.training.acme import running_statistics
+
+    key_init, key_reset, key_act = jax.random.split(key, 3)
+    normalizer, policy_params, value_params = init_params(cfg, env.observation_size, env.action_size, key_init)
+    policy = make_inference(cfg, env.observation_size, env.action_size)
+    reset, step = jax.vmap(env.reset), jax.vmap(UnitActions(env).step)
+
+    @jax.jit
+    def fit(normalizer, policy_params):
+        act = policy((normalizer, policy_params), deterministic=False)
+
+        def body(state, k):
+            state = step(state, act(state.obs, k)[0])
+            return state, state.obs
+
+        states = reset(jax.random.split(key_reset, num_envs))
+        _, obs = jax.lax.scan(body, states, jax.random.split(key_act, cfg.normalizer_warmup))
+        return running_statistics.update(normalizer, obs.reshape(-1, obs.shape[-1]))
+
+    return fit(normalizer, policy_params), policy_params, value_params
+
+
 # -- training ----------------------------------------------------------------------------------
 
 @dataclasses.dataclass(frozen=True)
@@ -282,6 +339,10 @@ def train_ppo(env: Env, eval_env: Env | None, cfg: PPOConfig, *, num_envs: int, 
       on.) The driver's own evaluation (``l2r_jax.evaluate`` with ``make_act``) can run in
       ``progress_fn`` instead.
 
+    A fresh run (no ``restore_params``) with ``cfg.normalizer_warmup`` first fits the
+    normalizer (``warmup_params``); those ``cfg.warmup_steps(num_envs)`` env steps count in
+    ``env_steps`` and in the steps passed to ``progress_fn``, and the updates fill the rest of
+    ``total_steps`` (``cfg.planned_steps``).
     ``restore_params`` (a ``PPOResult.params``) starts from those networks and normalizer
     (its count included). Brax restores nothing else: Adam's moments start afresh, envs are
     reset, the keys come from ``seed`` again and the step count starts at 0; a continued run
@@ -297,6 +358,8 @@ def train_ppo(env: Env, eval_env: Env | None, cfg: PPOConfig, *, num_envs: int, 
             raise ValueError(f"{name} must be an int >= 1, got {value!r}")
     if not env.config.auto_reset:
         raise ValueError("train_ppo needs an env with auto_reset=True (RunEnv's default)")
+    if cfg.alive_bonus or cfg.fall_penalty:
+        env = SurvivalShaping(env, cfg.alive_bonus, cfg.fall_penalty)
     if eval_env is not None and eval_env.config.auto_reset:
         raise ValueError("train_ppo's eval_env needs auto_reset=False (brax's evaluator reads info['steps'] "
                          "at the last step)")
@@ -308,10 +371,13 @@ def train_ppo(env: Env, eval_env: Env | None, cfg: PPOConfig, *, num_envs: int, 
 
     frame_skip = _frame_skip(env)
     factory = network_factory(cfg)
+    warmup = cfg.warmup_steps(num_envs, restoring=restore_params is not None)
+    if warmup:
+        restore_params = warmup_params(env, cfg, num_envs, jax.random.fold_in(jax.random.PRNGKey(seed), 1))
     state = {"params": None, "episode": {}, "metrics": {}, "steps": 0}
 
     def on_params(step, make_policy, params):
-        state["params"], state["steps"] = params, int(step)
+        state["params"], state["steps"] = params, warmup + int(step)
 
     def on_progress(step, metrics):
         if any(k.startswith("episode/") for k in metrics):  # brax's logger, from inside the jitted epoch
@@ -336,11 +402,11 @@ def train_ppo(env: Env, eval_env: Env | None, cfg: PPOConfig, *, num_envs: int, 
             out["eval/steps"] = float(metrics["eval/avg_episode_length"])  # RunEnv's info["steps"]: control steps
             out["eval/episode_reward"] = float(metrics["eval/episode_reward"])
         state["metrics"] = out
-        if progress_fn is not None and progress_fn(int(step), out, state["params"]):
+        if progress_fn is not None and progress_fn(warmup + int(step), out, state["params"]):
             raise _Stop
 
     max_steps = env.config.max_episode_steps
-    num_timesteps = cfg.planned_steps(total_steps, num_epochs)
+    num_timesteps = cfg.planned_steps(total_steps, num_epochs, warmup) - warmup
     kwargs = dict(
         num_timesteps=num_timesteps, max_devices_per_host=max_devices, wrap_env=True, wrap_env_fn=wrap_for_brax,
         num_envs=num_envs, episode_length=math.ceil(max_steps / frame_skip), action_repeat=1,
@@ -355,7 +421,7 @@ def train_ppo(env: Env, eval_env: Env | None, cfg: PPOConfig, *, num_envs: int, 
         progress_fn=on_progress, policy_params_fn=on_params, restore_params=restore_params)
     try:
         make_policy, params, _ = brax_ppo.train(env, **kwargs)
-        steps = num_timesteps
+        steps = warmup + num_timesteps
     except _Stop:
         make_policy, params, steps = make_inference(cfg, env.observation_size, env.action_size), state["params"], \
             state["steps"]

@@ -496,10 +496,11 @@ def _train_ppo(cfg: TrainConfig, run_dir: Path):
                            *(f"train/{k}" for k in ppo.LOSSES), *eval_metric_names(cfg.eval_episode_steps)],
                  resume_step)
     remaining = max(0, cfg.total_steps - start)
+    warmup = cfg.algo.warmup_steps(cfg.num_envs, restoring=params is not None)
     num_epochs = max(1, min(math.ceil(remaining / min(cfg.eval_every, cfg.checkpoint_every)),
-                            math.ceil(remaining / cfg.algo.steps_per_update)))
+                            math.ceil(max(remaining - warmup, 1) / cfg.algo.steps_per_update)))
     run = _Epochs(cfg, log, manager, evaluate, start,
-                  start + (cfg.algo.planned_steps(remaining, num_epochs) if remaining else 0), wall0,
+                  start + (cfg.algo.planned_steps(remaining, num_epochs, warmup) if remaining else 0), wall0,
                   run_dir / BEST_POLICY)
     export = lambda params: lambda path, info: ppo.export_ppo_policy(path, params, cfg.algo, _jsonable(cfg.env),
                                                                        cfg.env.obs, info=info)

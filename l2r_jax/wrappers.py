@@ -1,8 +1,9 @@
-"""Brax ``Env`` wrappers of ``RunEnv``: the transformed57 observation and frame skipping.
+"""Brax ``Env`` wrappers of ``RunEnv``: the transformed57 observation, frame skipping and a
+training-only reward shaping for survival.
 
     env = make_env(obs="transformed57", frame_skip=4, difficulty=2, max_obstacles=10)
 
-Both wrappers are pure, jit- and vmap-able, and keep ``RunEnv``'s auto-reset: a step whose
+The wrappers are pure, jit- and vmap-able, and keep ``RunEnv``'s auto-reset: a step whose
 episode ended returns the new episode's ``obs`` and the finished one's ``reward``, ``done`` and
 ``info["terminal_obs"]``.
 """
@@ -91,6 +92,29 @@ class FrameSkip(Wrapper):
         init = (state, jnp.zeros_like(state.done, dtype=bool), sums)
         (s, _, sums), _ = jax.lax.scan(substep, init, None, length=self.k)
         return s.replace(reward=sums.pop("reward"), metrics={**s.metrics, **sums})
+
+
+class SurvivalShaping(Wrapper):
+    """``reward`` plus ``alive_bonus`` (m) for every step that does not end in a fall or in
+    non-finite physics (a step-limit end counts as survived) and minus ``fall_penalty`` (m) for
+    a step that does; the sum is kept as the metric ``reward/shaping``. Training only (PPO's
+    ``algo.alive_bonus``, ``algo.fall_penalty``): evaluation and the graded score use
+    ``reward/progress``, which it leaves alone."""
+
+    def __init__(self, env: Env, alive_bonus: float = 0.0, fall_penalty: float = 0.0):
+        super().__init__(env)
+        self.alive_bonus, self.fall_penalty = float(alive_bonus), float(fall_penalty)
+
+    def reset(self, rng: jax.Array, *args, **kwargs) -> State:
+        state = self.env.reset(rng, *args, **kwargs)
+        return state.replace(metrics={**state.metrics, "reward/shaping": jnp.zeros_like(state.reward)})
+
+    def step(self, state: State, action: jax.Array) -> State:
+        inner = {k: v for k, v in state.metrics.items() if k != "reward/shaping"}  # the wrapped env's own
+        nxt = self.env.step(state.replace(metrics=inner), action)
+        fell = nxt.done * (1.0 - nxt.info["truncation"])
+        shaping = self.alive_bonus * (1.0 - fell) - self.fall_penalty * fell
+        return nxt.replace(reward=nxt.reward + shaping, metrics={**nxt.metrics, "reward/shaping": shaping})
 
 
 def make_env(obs: str = "raw41", frame_skip: int = 1, **env_config) -> Env:

@@ -1,9 +1,11 @@
 """PPO through brax's ppo.train, driven by train.py's driver on transformed57 with frame skip 2:
-metrics, evaluation, checkpoints, warm resume, the time limit, a policy.npz that acts as brax
-does; with the compat shim.
+the normalizer warm-up, metrics, evaluation, checkpoints, warm resume, the time limit, a
+policy.npz that acts as brax does; with the compat shim.
 
 Tiny on purpose: 4 envs, sequences of 5 steps, 8 sequences per update (40 env steps), one epoch
-over 2 minibatches; episodes of 20 control steps so that some finish (step limit: truncation)."""
+over 2 minibatches; episodes of 20 control steps so that some finish (step limit: truncation);
+the driver's run starts with a normalizer warm-up of 2 steps per env (8 env steps) and pays an
+alive bonus of 0.01 m per env step."""
 
 import dataclasses
 
@@ -20,6 +22,8 @@ from l2r_jax.policy import load_policy
 TINY = dataclasses.replace(ppo.PRESETS["ppo_report"], unroll_length=5, batch_size=4, num_minibatches=2,
                            num_updates_per_batch=1)
 NUM_ENVS = 4
+WARMUP = 2 * NUM_ENVS  # env steps of the driver's normalizer warm-up
+BONUS = 0.01  # m per env step survived, the driver's alive bonus
 EPISODE = 20  # control steps
 ENV_SETTINGS = {"difficulty": 0, "max_obstacles": 3, "obs": "transformed57", "frame_skip": 2, "quirks_2017": True,
                 "max_episode_steps": EPISODE, "physics_precision": "float32"}
@@ -35,9 +39,10 @@ def raw_env():
 
 
 def driver_config(run_dir, **overrides):
-    """train.py's path on transformed57 with frame skip 2: 3 brax epochs (eval every 120,
-    checkpoints every 80 env steps) of 2 updates; episodes of 20 control steps = 10 env steps."""
-    return training.TrainConfig(algo=TINY, env=training.EnvSettings(obs="transformed57", frame_skip=2,
+    """train.py's path on transformed57 with frame skip 2: the warm-up (8 env steps), then 3
+    brax epochs (eval every 120, checkpoints every 80 env steps) of 2 updates; episodes of 20
+    control steps = 10 env steps; the alive bonus."""
+    return training.TrainConfig(algo=dataclasses.replace(TINY, normalizer_warmup=2, alive_bonus=BONUS), env=training.EnvSettings(obs="transformed57", frame_skip=2,
                                                                     max_episode_steps=EPISODE),
                                 num_envs=NUM_ENVS, total_steps=200, checkpoint_every=80, eval_every=120, eval_envs=2,
                                 eval_episode_steps=(EPISODE,), progress=False, run_dir=str(run_dir), **overrides)
@@ -54,51 +59,71 @@ def runs(tmp_path_factory, compile_cache):
     callbacks keep it out of the compile cache; about a minute each on CPU)."""
     root = tmp_path_factory.mktemp("ppo")
     run_dir = root / "run"
-    training.train(driver_config(run_dir))
-    first = training.read_metrics(run_dir)
-    seen = {}
-    real = ppo.train_ppo
+    warmups, seen = [], {}
+    real_warmup, real_train = ppo.warmup_params, ppo.train_ppo
 
-    def spy(*args, **kwargs):
+    def warmup_spy(*args):
+        warmups.append(real_warmup(*args))
+        return warmups[-1]
+
+    def train_spy(*args, **kwargs):
         seen.update(kwargs)
-        return real(*args, **kwargs)
+        return real_train(*args, **kwargs)
 
     with pytest.MonkeyPatch.context() as mp:
-        mp.setattr(ppo, "train_ppo", spy)
+        mp.setattr(ppo, "warmup_params", warmup_spy)
+        training.train(driver_config(run_dir))
+        first = training.read_metrics(run_dir)
+        mp.setattr(ppo, "train_ppo", train_spy)
         training.train(dataclasses.replace(driver_config(run_dir), resume=str(run_dir), run_dir=None, total_steps=400))
-    return run_dir, first, seen
+    return run_dir, first, seen, warmups
+
+
+def test_a_fresh_run_fits_the_normalizer_to_the_warm_up_steps_first(runs):
+    """Once, on the fresh run only (the resume starts from its checkpoint's normalizer)."""
+    (normalizer, policy, value), = runs[3]
+    assert int(normalizer.count.lo) == WARMUP and normalizer.mean.shape == (57,)
+    assert 0.65 < float(normalizer.mean[1]) < 1.0  # pelvis y (m) of standing and falling bodies
+    assert float(normalizer.std[1]) > 0 and float(normalizer.std[1]) != 1.0  # the initial state's std is 1
+    template = ppo.init_params(TINY, 57)
+    assert jax.tree.structure((policy, value)) == jax.tree.structure(template[1:]) and finite((policy, value))
 
 
 def test_train_py_path_logs_evaluates_and_checkpoints_like_ddpg(runs):
-    run_dir, rows, _ = runs
-    assert [r["env_steps"] for r in rows] == [80, 160, 240]  # 3 epochs of ceil(200 / 120) updates of 40 env steps
-    assert [r["env_steps"] for r in rows if f"eval/distance_m_{EPISODE}" in r] == [160, 240]
+    run_dir, rows = runs[:2]
+    # the warm-up's 8 env steps, then 3 epochs of ceil((200 - 8) / 120) updates of 40 env steps
+    assert [r["env_steps"] for r in rows] == [WARMUP + 80, WARMUP + 160, WARMUP + 240]
+    assert [r["env_steps"] for r in rows if f"eval/distance_m_{EPISODE}" in r] == [WARMUP + 160, WARMUP + 240]
     for r in rows:
         for key in ("perf/env_steps_per_s", *(f"train/{k}" for k in ppo.LOSSES)):
             assert np.isfinite(r[key]), key
     assert 0 < rows[-1]["train/steps"] <= EPISODE and rows[-1]["train/steps"] % 2 == 0  # control steps, 2 per env step
     assert np.isfinite(rows[-1]["train/distance_m"]) and 0 < rows[-1][f"eval/steps_{EPISODE}"] <= EPISODE
+    for r in rows:  # the training reward is the distance plus the bonus of every env step but a fall
+        steps, bonus = r["train/steps"] / 2, r["train/episode_reward"] - r["train/distance_m"]
+        assert BONUS * (steps - 1) - 1e-4 <= bonus <= BONUS * steps + 1e-6
     assert {"config.json", "policy.npz", "policy_best.npz", "learning_curve.png", "tb"} <= {p.name for p in run_dir.iterdir()}
 
 
 def test_resume_warm_starts_from_the_last_checkpoint_and_continues_the_log(runs):
-    run_dir, first, seen = runs
+    run_dir, first, seen = runs[:3]
     rows = training.read_metrics(run_dir)
-    assert rows[:3] == first and [r["env_steps"] for r in rows[3:]] == [320, 400]
+    end = WARMUP + 240
+    assert rows[:3] == first and [r["env_steps"] for r in rows[3:]] == [end + 80, end + 160]  # no second warm-up
     assert rows[3]["wall_s"] > first[-1]["wall_s"]
-    assert sorted(int(p.name) for p in (run_dir / "checkpoints").iterdir()) == [240, 320, 400]
-    assert seen["total_steps"] == 160 and seen["seed"] == 240  # seed + env steps done
-    start = checkpointed_params(run_dir, 240)
+    assert sorted(int(p.name) for p in (run_dir / "checkpoints").iterdir()) == [end, end + 80, end + 160]
+    assert seen["total_steps"] == 400 - end and seen["seed"] == end  # seed + env steps done
+    start = checkpointed_params(run_dir, end)
     assert finite(start) and jax.tree.structure(seen["restore_params"]) == jax.tree.structure(start)
     jax.tree.map(np.testing.assert_array_equal, seen["restore_params"], start)
 
 
 def test_exported_policy_acts_as_brax_deterministic_policy_mapped_to_0_1(runs):
     run_dir = runs[0]
-    params = checkpointed_params(run_dir, 400)
+    params = checkpointed_params(run_dir, WARMUP + 400)
     policy = load_policy(run_dir / "policy.npz", obs_layout="transformed57")
     assert (policy.algo, policy.activation, policy.output, policy.env) == ("ppo", "tanh", "tanh01", ENV_SETTINGS)
-    assert policy.info["env_steps"] == 400 and len(policy.layers) == 3  # 2 hidden layers of 64 and the output
+    assert policy.info["env_steps"] == WARMUP + 400 and len(policy.layers) == 3  # 2 hidden layers of 64 and the output
     np.testing.assert_allclose(policy.obs_mean, params[0].mean, rtol=1e-6)
     np.testing.assert_allclose(policy.obs_std, params[0].std, rtol=1e-6)
 
@@ -130,7 +155,8 @@ def test_export_without_normalization_writes_the_identity(tmp_path):
     ("policy_hidden", ()), ("value_hidden", (64, 0)), ("activation", "gelu"), ("gamma", 0.0), ("gamma", 1.5),
     ("gae_lambda", -0.1), ("learning_rate", 0.0), ("clipping_epsilon", 0.0), ("reward_scale", -1.0),
     ("entropy_cost", -1e-3), ("max_grad_norm", -1.0), ("vf_loss_coefficient", -0.5), ("unroll_length", 0),
-    ("batch_size", 0), ("num_minibatches", 0), ("num_updates_per_batch", 0),
+    ("batch_size", 0), ("num_minibatches", 0), ("num_updates_per_batch", 0), ("normalizer_warmup", -1),
+    ("alive_bonus", -0.01), ("fall_penalty", -1.0),
 ])
 def test_bad_values_are_refused_by_name(field, value):
     with pytest.raises(ValueError, match=rf"^algo\.{field} "):
@@ -142,8 +168,11 @@ def test_presets():
     assert (report.policy_hidden, report.value_hidden, report.gamma, report.gae_lambda) == ((64, 64), (64, 64), 0.99,
                                                                                            0.95)
     assert report.batch_size * report.unroll_length == 64 and report.steps_per_update == 2048
-    assert (big.unroll_length, big.num_minibatches, big.num_updates_per_batch, big.entropy_cost) == (20, 32, 4, 1e-2)
+    assert (big.unroll_length, big.num_minibatches, big.num_updates_per_batch, big.entropy_cost) == (20, 32, 4, 0.0)
     assert all(big.sequences_per_update % n == 0 for n in (1024, 2048, 4096, 8192))
+    assert (report.normalizer_warmup, big.normalizer_warmup, report.alive_bonus, big.alive_bonus) == (0, 100, 0, 0.02)
+    with pytest.raises(ValueError, match="algo.normalizer_warmup .* 0 without algo.normalize_obs"):
+        dataclasses.replace(big, normalize_obs=False)
     from omegaconf import OmegaConf  # train.py's Hydra configs hand lists back: still the same config
 
     assert all(OmegaConf.to_object(OmegaConf.structured(p)) == p for p in ppo.PRESETS.values())

@@ -13,7 +13,7 @@ from l2r_jax.model import LEG_JOINTS, OBSERVED_BODIES
 from l2r_jax.task import NO_OBSTACLE, observation, strength_scale
 from l2r_jax.transform import (MIRROR_ACTION, MIRROR_PERMUTATIONS, OBS_LAYOUTS, RAW41_NAMES, TRANSFORMED57_NAMES,
                                TRANSFORMED57_SLICES, mirror_action, mirror_observation, transformed_observation)
-from l2r_jax.wrappers import FrameSkip, TransformedObservation, make_env
+from l2r_jax.wrappers import FrameSkip, SurvivalShaping, TransformedObservation, make_env
 
 from conftest import NUM_ENVS, Compiled
 
@@ -357,6 +357,38 @@ def test_frame_skip_must_be_a_positive_int(k):
         FrameSkip(Counter(), k)
     with pytest.raises(ValueError, match="frame_skip"):
         make_env(frame_skip=k)
+
+
+class Scripted(Env):
+    """A stub env whose step reward is 0.25 m of progress and whose action is (done, truncation)."""
+
+    def reset(self, rng):
+        z = jnp.zeros(())
+        return State(None, jnp.zeros(1), z, z, {"reward/progress": z}, {"truncation": z})
+
+    def step(self, state, action):
+        r = jnp.asarray(0.25)
+        return State(None, jnp.zeros(1), r, action[0], {"reward/progress": r}, {"truncation": action[1]})
+
+    observation_size, action_size, backend = 1, 2, "stub"
+
+
+@pytest.mark.parametrize("done, truncation, shaping", [(0, 0, 0.01), (1, 1, 0.01), (1, 0, -0.5)],
+                         ids=["going_on", "step_limit", "fall"])
+def test_survival_shaping_pays_every_step_but_a_fall_charges_the_fall_and_leaves_progress_alone(done, truncation,
+                                                                                                shaping):
+    env = SurvivalShaping(Scripted(), alive_bonus=0.01, fall_penalty=0.5)
+    assert float(env.reset(None).metrics["reward/shaping"]) == 0
+    s = jax.jit(env.step)(env.reset(None), jnp.array([done, truncation], jnp.float32))
+    assert float(s.reward) == pytest.approx(0.25 + shaping)
+    assert float(s.metrics["reward/shaping"]) == pytest.approx(shaping)
+    assert float(s.metrics["reward/progress"]) == 0.25
+
+
+def test_survival_shaping_wraps_frame_skip_paying_per_env_step():
+    env = SurvivalShaping(FrameSkip(Scripted(), 3), alive_bonus=0.01)
+    s = jax.jit(env.step)(env.reset(None), jnp.zeros(2))
+    assert float(s.metrics["reward/shaping"]) == pytest.approx(0.01) and float(s.reward) == pytest.approx(0.76)
 
 
 def test_make_env_composes_the_wrappers_and_names_the_valid_observations():
