@@ -54,7 +54,7 @@ def main():
         env = make_env(obs=policy.obs_layout, frame_skip=s["frame_skip"], difficulty=s["difficulty"],
                        max_obstacles=s["max_obstacles"], quirks_2017=s["quirks_2017"],
                        max_episode_steps=s["max_episode_steps"], auto_reset=False, physics_precision=precision)
-        evaluate = jax.jit(make_evaluate(env, host_act(policy), args.envs, args.seed, s["frame_skip"], (500, 1000)))
+        evaluate = make_evaluate(env, host_act(policy), args.envs, args.seed, s["frame_skip"], (500, 1000))
         t = time.perf_counter()
         m = {k: float(v) for k, v in jax.device_get(evaluate(None)).items()}
         rows.append({"physics_precision": precision, "device": jax.devices()[0].device_kind, **m,

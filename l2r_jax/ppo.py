@@ -358,8 +358,6 @@ def train_ppo(env: Env, eval_env: Env | None, cfg: PPOConfig, *, num_envs: int, 
             raise ValueError(f"{name} must be an int >= 1, got {value!r}")
     if not env.config.auto_reset:
         raise ValueError("train_ppo needs an env with auto_reset=True (RunEnv's default)")
-    if cfg.alive_bonus or cfg.fall_penalty:
-        env = SurvivalShaping(env, cfg.alive_bonus, cfg.fall_penalty)
     if eval_env is not None and eval_env.config.auto_reset:
         raise ValueError("train_ppo's eval_env needs auto_reset=False (brax's evaluator reads info['steps'] "
                          "at the last step)")
@@ -369,6 +367,8 @@ def train_ppo(env: Env, eval_env: Env | None, cfg: PPOConfig, *, num_envs: int, 
         raise ValueError(f"num_envs={num_envs} and algo.batch_size={cfg.batch_size} must be multiples of the "
                          f"{devices} devices used (set max_devices)")
 
+    if cfg.alive_bonus or cfg.fall_penalty:
+        env = SurvivalShaping(env, cfg.alive_bonus, cfg.fall_penalty)
     frame_skip = _frame_skip(env)
     factory = network_factory(cfg)
     warmup = cfg.warmup_steps(num_envs, restoring=restore_params is not None)
