@@ -1,6 +1,6 @@
 """The report's results table, reproduced: distance in 500-step test episodes after 0.5M-8M env steps.
 
-    python benchmarks/report_table.py --out runs/report            # the six presets below
+    python benchmarks/report_table.py --out runs/report            # the runs in RUNS below
     python benchmarks/report_table.py --out runs/report --run "algo=ppo num_envs=4096" --max-minutes 15
 
 Each ``--run`` (``python train.py`` overrides, see ``train_curves.py``) trains to the largest
@@ -21,9 +21,11 @@ from pathlib import Path
 from train_curves import evaluations, train_run
 
 BUDGETS = (500_000, 1_000_000, 2_000_000, 4_000_000, 8_000_000)
-# ppo_report's num_envs must divide its 128 sequences per update
+# The six presets, and ppo with updates of 5,120 env steps (the PPO run that learned, on a CPU:
+# README, Training). ppo_report's num_envs must divide its 128 sequences per update.
 RUNS = ("algo=ddpg_report num_envs=1024", "algo=ddpg num_envs=1024", "algo=naf_report num_envs=1024",
-        "algo=naf num_envs=1024", "algo=ppo_report num_envs=128", "algo=ppo num_envs=4096")
+        "algo=naf num_envs=1024", "algo=ppo_report num_envs=128", "algo=ppo num_envs=4096",
+        "algo=ppo num_envs=256 algo.batch_size=64 algo.num_minibatches=4")
 REPORT = {  # 500-step test episodes, m, by env steps ("<0": below zero)
     "DDPG (state transform)": dict(zip(BUDGETS, (0.37, 2.84, 4.93, 7.34))),
     "PPO": dict(zip(BUDGETS, ("<0", "<0", 0.99, 1.29, 1.07))),
@@ -51,7 +53,7 @@ def fmt(c: dict | None) -> str:
 def main():
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--out", type=Path, required=True)
-    p.add_argument("--run", action="append", help="train.py overrides (default: the six presets)")
+    p.add_argument("--run", action="append", help="train.py overrides (default: RUNS)")
     p.add_argument("--budgets", type=int, nargs="+", default=list(BUDGETS))
     p.add_argument("--eval-every", type=int, default=500_000)
     p.add_argument("--max-minutes", type=float, default=None, help="stop each run after this much wall time")

@@ -157,7 +157,10 @@ PRESETS = {
     # longer horizon) and reward scale 10 (per-step progress is ~1 cm), as our DDPG; then, from
     # CPU runs (README, Training): a normalizer warm-up of 100 steps per env (without it the first
     # updates' KL reached 744 and the value loss 1e6), an alive bonus of 0.02 m per step (without
-    # it PPO learns to dive: +0.2 m in 60 steps) and no entropy bonus (1e-2 there).
+    # it PPO learns to dive: +0.2 m in 60 steps) and no entropy bonus (1e-2 there). With
+    # algo.batch_size=64 algo.num_minibatches=4 (updates of 5,120 env steps) at 256 envs this ran
+    # 28.9 m in 1000-step episodes after 4.6M env steps on a 2-core CPU (README, "PPO runs"); these
+    # updates of 327,680 env steps are not yet measured with the warm-up and bonus.
     "ppo": PPOConfig(
         policy_hidden=(128, 128, 128, 128), value_hidden=(256, 256, 256, 256, 256), activation="swish",
         gamma=0.99, gae_lambda=0.95, learning_rate=3e-4, entropy_cost=0.0, clipping_epsilon=0.2, unroll_length=20,

@@ -96,6 +96,20 @@ def test_episode_e_runs_the_graded_course_of_seed_s_plus_e(policy_files):
     np.testing.assert_allclose(trajectory["raw_obs"][0, 36:41], [left, right, *obstacles[0]], atol=1e-12)
 
 
+TRAINED_PPO = Path(__file__).resolve().parent.parent / "benchmarks/results/cpu_ppo_2026-12-15/J/policy_best.npz"
+
+
+def test_a_trained_ppo_policy_runs_on_the_cpu_runner_as_it_ran_in_training(capsys):
+    """Run J's exported PPO policy (brax-trained, MJX on a CPU; its evaluation: 10.49 m in 500
+    steps, no falls) runs on plain C MuJoCo: the export, the transform and the CPU simulation agree
+    closely enough for a running gait to keep running."""
+    assert main([str(TRAINED_PPO), "--episodes", "1", "--max-episode-steps", "500"]) == 0
+    episode, summary = _lines(capsys.readouterr().out)
+    assert summary["obs_layout"] == "transformed57" and summary["difficulty"] == 0
+    assert episode["fell"] is False and episode["steps"] == 500
+    assert episode["distance_m"] == pytest.approx(10.49, abs=0.5)
+
+
 def _write_npz(path, **arrays):
     np.savez(path, **arrays)
     return path
