@@ -34,11 +34,12 @@ def main():
     fig, axes = plt.subplots(1, len(args.episode_steps), figsize=(6 * len(args.episode_steps), 4.2), squeeze=False)
     for ax, steps in zip(axes[0], args.episode_steps):
         key = f"eval/distance_m_{steps}"
-        for run in args.runs:
+        for i, run in enumerate(args.runs):
             pts = [(r["wall_s"], r[key]) for r in training.read_metrics(run) if key in r]
             if not pts:
                 raise SystemExit(f"{run}/metrics.csv has no {key} column")
-            ax.plot(*zip(*pts), marker=".", label=run.name)
+            # matplotlib's 10 colours, then again dashed, so that no two runs look alike
+            ax.plot(*zip(*pts), marker=".", color=f"C{i % 10}", ls=("-", "--", ":")[i // 10 % 3], label=run.name)
         ax.axhline(REPORT_BEST_M, color="k", ls="--", lw=0.8, label="report's best DDPG (7.34 m)")
         ax.set(xlabel="training wall clock (s)", ylabel="mean distance (m)", title=f"{steps}-step evaluation episodes")
         ax.grid(alpha=0.3)

@@ -36,9 +36,10 @@ class Compiled:
         return self.reset(jax.random.split(jax.random.PRNGKey(seed), n))
 
 
-@pytest.fixture(scope="session")
+@pytest.fixture(scope="session", autouse=True)
 def compile_cache(tmp_path_factory):
-    """A persistent XLA cache shared with subprocesses and later runs, so each program compiles once."""
+    """A persistent XLA cache for the whole session, shared with the subprocesses and notebook
+    kernels given its path, so that a program compiles once (unless it holds host callbacks)."""
     path = tmp_path_factory.mktemp("xla_cache")
     jax.config.update("jax_compilation_cache_dir", str(path))
     jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)

@@ -171,12 +171,13 @@ def test_mjx_in_float32_stays_close_to_c_mujoco_until_the_fall(tmp_path):
     assert err[:10].max() < 1e-3 and err[:fall].max() < 0.03, err[:fall].max()
 
 
-def test_step_limit_truncates_the_episode(flat_no_reset):
-    state = flat_no_reset.reset_batch()
+def test_step_limit_truncates_the_episode(flat):
+    """The 1000th step ends every episode as a truncation (not a fall); auto-reset starts new ones."""
+    state = flat.reset_batch()
     state = state.replace(info={**state.info, "steps": jnp.full(NUM_ENVS, 999, jnp.int32)})
-    nxt = flat_no_reset.step(state, zeros_action())
+    nxt = flat.step(state, zeros_action())
     assert nxt.done.all() and (nxt.info["truncation"] == 1).all()
-    assert (nxt.info["steps"] == 1000).all()
+    assert (nxt.info["steps"] == 0).all()
 
 
 def test_auto_reset_starts_a_new_episode_inside_step(round2):
@@ -296,7 +297,7 @@ def test_nan_actions_are_zero_and_counted(flat):
 
 def test_non_finite_simulation_ends_only_that_episode(flat):
     state = flat.reset_batch()
-    state = flat.step(state, jnp.full((NUM_ENVS, 18), 0.3))
+    state = flat.step(state, jnp.full((NUM_ENVS, 18), 0.3, jnp.float32))  # strong float32, as in the tests before: no new compile
     poisoned = state.replace(pipeline_state=state.pipeline_state.replace(
         qvel=state.pipeline_state.qvel.at[3, 0].set(jnp.nan)))
     a = flat.step(poisoned, zeros_action())

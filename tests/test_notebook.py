@@ -9,16 +9,16 @@ from pathlib import Path
 import nbclient
 import nbformat
 
+from conftest import NUM_ENVS
 from l2r_jax.policy import load_policy
 
 ROOT = Path(__file__).resolve().parent.parent
 NOTEBOOK = ROOT / "notebooks" / "quickstart.ipynb"
-# training as small as test_training's (4 envs, 400 env steps), a 20-step rollout, 2 CPU-runner episodes
-SMALL = dict(NUM_ENVS=4, ROLLOUT_STEPS=20, TOTAL_STEPS=400, STEPS_PER_EPOCH=10, LEARNING_STARTS=16, BATCH_SIZE=16,
-             EVAL_ENVS=2, EVAL_EPISODE_STEPS=20, EPISODES=2)
-# XLA's backend optimizations off in the kernel: the programs compile faster and run slower,
-# which sizes this small do not feel.
-FAST_COMPILE = "--xla_backend_optimization_level=0"
+# training as small as test_training's (400 env steps), a 20-step rollout, 2 CPU-runner episodes;
+# the rollout's batch as conftest's, so that its programs come from the session's compile cache
+# (test_env compiles them first)
+SMALL = dict(NUM_ENVS=NUM_ENVS, ROLLOUT_STEPS=20, TOTAL_STEPS=400, STEPS_PER_EPOCH=10, LEARNING_STARTS=16,
+             BATCH_SIZE=16, EVAL_ENVS=2, EVAL_EPISODE_STEPS=20, EPISODES=2)
 
 
 def _parameters_cell(nb) -> int:
@@ -34,7 +34,7 @@ def test_committed_without_outputs():
     assert nb.metadata.kernelspec.name == "python3"
 
 
-def test_runs_top_to_bottom_at_small_sizes(tmp_path):
+def test_runs_top_to_bottom_at_small_sizes(tmp_path, compile_cache):
     nb = nbformat.read(NOTEBOOK, as_version=4)
     index = _parameters_cell(nb)
     defined = {t.id for node in ast.parse(nb.cells[index].source).body for t in node.targets}
@@ -43,7 +43,7 @@ def test_runs_top_to_bottom_at_small_sizes(tmp_path):
     injected = [f"{k} = {v!r}" for k, v in {**SMALL, "RUN_DIR": str(run_dir)}.items()]
     injected.append(f"import sys; assert sys.executable == {sys.executable!r}, sys.executable  # this interpreter")
     nb.cells.insert(index + 1, nbformat.v4.new_code_cell("\n".join(injected)))
-    env = {**os.environ, "XLA_FLAGS": f"{os.environ.get('XLA_FLAGS', '')} {FAST_COMPILE}".strip()}
+    env = {**os.environ, "JAX_COMPILATION_CACHE_DIR": str(compile_cache), "JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS": "0"}
     client = nbclient.NotebookClient(nb, timeout=300, kernel_name="python3", resources={"metadata": {"path": str(ROOT)}})
     client.execute(env=env)  # raises CellExecutionError naming the cell that failed
 
