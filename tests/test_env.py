@@ -297,7 +297,7 @@ def test_nan_actions_are_zero_and_counted(flat):
 
 def test_non_finite_simulation_ends_only_that_episode(flat):
     state = flat.reset_batch()
-    state = flat.step(state, jnp.full((NUM_ENVS, 18), 0.3, jnp.float32))  # strong float32, as in the tests before: no new compile
+    state = flat.step(state, jnp.full((NUM_ENVS, 18), 0.3, jnp.float32))  # not weak-typed: no new compile
     poisoned = state.replace(pipeline_state=state.pipeline_state.replace(
         qvel=state.pipeline_state.qvel.at[3, 0].set(jnp.nan)))
     a = flat.step(poisoned, zeros_action())

@@ -96,7 +96,7 @@ def test_episode_e_runs_the_graded_course_of_seed_s_plus_e(policy_files):
     np.testing.assert_allclose(trajectory["raw_obs"][0, 36:41], [left, right, *obstacles[0]], atol=1e-12)
 
 
-TRAINED_PPO = Path(__file__).resolve().parent.parent / "benchmarks/results/cpu_ppo_2026-12-15/J/policy_best.npz"
+TRAINED_PPO = ROOT / "benchmarks/results/cpu_ppo_2026-12-15/J/policy_best.npz"
 
 
 def test_a_trained_ppo_policy_runs_on_the_cpu_runner_as_it_ran_in_training(capsys):
