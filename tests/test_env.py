@@ -171,13 +171,17 @@ def test_mjx_in_float32_stays_close_to_c_mujoco_until_the_fall(tmp_path):
     assert err[:10].max() < 1e-3 and err[:fall].max() < 0.03, err[:fall].max()
 
 
-def test_step_limit_truncates_the_episode(flat):
-    """The 1000th step ends every episode as a truncation (not a fall); auto-reset starts new ones."""
+def test_step_limit_truncates_the_episode(flat, flat_no_reset):
+    """The 1000th step ends every episode as a truncation (not a fall): with auto-reset a new
+    episode starts; without, the count stays at 1000 (the passive fall's compiled rollout)."""
     state = flat.reset_batch()
     state = state.replace(info={**state.info, "steps": jnp.full(NUM_ENVS, 999, jnp.int32)})
     nxt = flat.step(state, zeros_action())
     assert nxt.done.all() and (nxt.info["truncation"] == 1).all()
     assert (nxt.info["steps"] == 0).all()
+    one = first(flat_no_reset.reset_batch(n=1))
+    _, traj = flat_no_reset.rollout(one.replace(info={**one.info, "steps": jnp.int32(999)}), jnp.zeros((200, 18)))
+    assert traj.done[0] == 1 and traj.info["truncation"][0] == 1 and traj.info["steps"][0] == 1000
 
 
 def test_auto_reset_starts_a_new_episode_inside_step(round2):
