@@ -10,13 +10,16 @@
 ``naf_report``, ``ppo_report``: the report's), ``algo.<field>=value`` changes one of its
 hyperparameters (``l2r_jax.ddpg.DDPGConfig``, ``l2r_jax.naf.NAFConfig``, ``l2r_jax.ppo.PPOConfig``); the other
 keys are ``l2r_jax.training.TrainConfig``'s and ``env.<field>`` ``EnvSettings``'. A misspelt key or
-a bad value stops before anything runs, with a message that names it.
+a bad value stops before anything runs, with a message that names it. ``resume=DIR`` continues a
+run with its own settings (``DIR/config.json``) for every key not given (``with_run_settings``).
 """
 
 from __future__ import annotations
 
 import dataclasses
+import json
 import sys
+from pathlib import Path
 from typing import Any
 
 import hydra
@@ -56,6 +59,49 @@ cs.store(name="train", node=_editable(OmegaConf.structured(Schema)))
 HYDRA_DEFAULTS = ["hydra.run.dir=.", "hydra.output_subdir=null", "hydra/job_logging=none", "hydra/hydra_logging=none"]
 
 
+# Settings of one launch, never taken from the resumed run's config.json.
+NOT_RESUMED = ("run_dir", "resume", "devices", "distributed")
+
+
+def with_run_settings(overrides: list[str]) -> list[str]:
+    """``overrides`` after ``resume=DIR``'s run settings (``DIR/config.json``) for the keys they
+    do not set, so that ``resume=DIR`` alone continues the run as it was started. Keys given
+    win; ``training.train`` refuses those that change the run (algo, env, num_envs, ...). An
+    ``algo=`` given drops the run's algorithm settings; ``algo.<field>=`` only that field's."""
+    given = {o.split("=", 1)[0].lstrip("+~") for o in overrides}
+    resume = next((o.split("=", 1)[1] for o in overrides if o.split("=", 1)[0].lstrip("+") == "resume"), None)
+    if resume is None or not (Path(resume) / "config.json").is_file():
+        return list(overrides)  # training.train names what is missing
+    saved = json.loads((Path(resume) / "config.json").read_text())
+    run = []
+    for key, value in saved.items():
+        if key in NOT_RESUMED or key in given:
+            continue
+        if key == "algo":
+            names = [n for n, p in PRESETS.items() if {f.name for f in dataclasses.fields(p)} == set(value)]
+            if not names:
+                raise ValueError(f"resume={resume}: config.json's algo settings match no algorithm: {sorted(value)}")
+            run.append(f"algo={names[0]}")
+        if isinstance(value, dict):
+            run += [f"{key}.{k}={_override_value(v)}" for k, v in value.items() if f"{key}.{k}" not in given]
+        else:
+            run.append(f"{key}={_override_value(value)}")
+    return run + list(overrides)
+
+
+def _override_value(value) -> str:
+    """A config.json value in Hydra's override grammar."""
+    if value is None:
+        return "null"
+    if isinstance(value, bool):
+        return str(value).lower()
+    if isinstance(value, (int, float)):
+        return repr(value)
+    if isinstance(value, list):
+        return "[" + ",".join(_override_value(v) for v in value) + "]"
+    return "'" + str(value).replace("\\", "\\\\").replace("'", "\\'") + "'"
+
+
 def to_train_config(cfg: DictConfig) -> training.TrainConfig:
     """The validated TrainConfig of a composed Hydra config (raises ValueError on a bad value)."""
     schema = OmegaConf.to_object(cfg)
@@ -66,7 +112,7 @@ def to_train_config(cfg: DictConfig) -> training.TrainConfig:
 def compose(overrides: list[str]) -> training.TrainConfig:
     """The TrainConfig that ``python train.py OVERRIDES...`` runs (for benchmarks and notebooks)."""
     with hydra.initialize(version_base=None, config_path=None):
-        return to_train_config(hydra.compose("train", overrides=list(overrides)))
+        return to_train_config(hydra.compose("train", overrides=with_run_settings(overrides)))
 
 
 @hydra.main(version_base=None, config_name="train")
@@ -83,6 +129,10 @@ def main(cfg: DictConfig) -> None:
 
 
 if __name__ == "__main__":
-    given = {arg.split("=")[0] for arg in sys.argv[1:]}
-    sys.argv += [d for d in HYDRA_DEFAULTS if d.split("=")[0] not in given]
+    try:
+        args = with_run_settings(sys.argv[1:])
+    except ValueError as e:
+        sys.exit(f"train.py: {e}")
+    given = {arg.split("=")[0] for arg in args}
+    sys.argv[1:] = args + [d for d in HYDRA_DEFAULTS if d.split("=")[0] not in given]
     main()

@@ -34,6 +34,16 @@ def tiny_config(run_dir, **overrides):
     return training.TrainConfig(algo=algo, run_dir=None if run_dir is None else str(run_dir), **{**TINY, **overrides})
 
 
+def import_train_py():
+    """The repo's train.py (its Hydra composition) as a module."""
+    sys.path.insert(0, str(ROOT))
+    try:
+        import train
+    finally:
+        sys.path.remove(str(ROOT))
+    return train
+
+
 # -- replay buffer and normalizer --------------------------------------------------------------
 
 def rows(values):
@@ -251,6 +261,28 @@ def test_resume_refuses_changed_settings(tiny_run):
         training.train(cfg)
 
 
+def test_resume_on_the_command_line_continues_with_the_run_s_own_settings(tmp_path):
+    train = import_train_py()
+    started = train.compose(["algo=naf", "algo.tau=0.01", "algo.l_hidden=[8,8]", "num_envs=8", "env.obs=raw41",
+                             "env.difficulty=2", "eval_episode_steps=[500,1000]", "max_minutes=7.5",
+                             f"run_dir={tmp_path}"])
+    training._prepare_run_dir(started, "naf")  # writes config.json
+    (tmp_path / "checkpoints").mkdir()
+
+    resumed = train.compose([f"resume={tmp_path}", "total_steps=50000"])
+    assert resumed == dataclasses.replace(started, run_dir=None, resume=str(tmp_path), total_steps=50000)
+    assert training._prepare_run_dir(resumed, "naf") == tmp_path
+    for changed, name in (("num_envs=16", "num_envs"), ("algo=naf_report", "algo"), ("algo.tau=0.5", "algo")):
+        with pytest.raises(training.RunDirError, match=f"{name} differ"):
+            training._prepare_run_dir(train.compose([f"resume={tmp_path}", changed]), "naf")
+
+
+def test_resume_refuses_a_run_whose_algorithm_settings_match_no_algorithm(tmp_path):
+    (tmp_path / "config.json").write_text(json.dumps({"algo": {"gamma": 0.99, "foo": 1}}))
+    with pytest.raises(ValueError, match="match no algorithm"):
+        import_train_py().with_run_settings([f"resume={tmp_path}"])
+
+
 def test_runs_from_before_physics_precision_resume_with_jax_s_default_precision(tmp_path):
     saved = training._jsonable(tiny_config(tmp_path))
     del saved["env"]["physics_precision"]  # config.json of a run from before the setting
@@ -312,11 +344,7 @@ def test_train_py_refuses_bad_input_naming_it(args, message):
 def test_train_py_composes_each_preset_into_its_config(preset, kind):
     from hydra import compose, initialize
 
-    sys.path.insert(0, str(ROOT))
-    try:
-        import train
-    finally:
-        sys.path.remove(str(ROOT))
+    train = import_train_py()
     with initialize(version_base=None, config_path=None):
         cfg = train.to_train_config(compose("train", overrides=[f"algo={preset}", "algo.batch_size=64",
                                                                 "env.difficulty=2"]))
