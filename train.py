@@ -68,9 +68,9 @@ def with_run_settings(overrides: list[str]) -> list[str]:
     do not set, so that ``resume=DIR`` alone continues the run as it was started. Keys given
     win; ``training.train`` refuses those that change the run (algo, env, num_envs, ...). An
     ``algo=`` given drops the run's algorithm settings; ``algo.<field>=`` only that field's."""
-    given = {o.split("=", 1)[0].lstrip("+~") for o in overrides}
-    resume = next((o.split("=", 1)[1] for o in overrides if o.split("=", 1)[0].lstrip("+") == "resume"), None)
-    if resume is None or not (Path(resume) / "config.json").is_file():
+    given = {key.lstrip("+~"): value for key, _, value in (o.partition("=") for o in overrides)}
+    resume = given.get("resume")
+    if not resume or not (Path(resume) / "config.json").is_file():
         return list(overrides)  # training.train names what is missing
     saved = json.loads((Path(resume) / "config.json").read_text())
     run = []
