@@ -68,8 +68,9 @@ def with_run_settings(overrides: list[str]) -> list[str]:
     do not set, so that ``resume=DIR`` alone continues the run as it was started. Keys given
     win; ``training.train`` refuses those that change the run (algo, env, num_envs, ...). An
     ``algo=`` given drops the run's algorithm settings; ``algo.<field>=`` only that field's."""
-    given = {key.lstrip("+~"): value for key, _, value in (o.partition("=") for o in overrides)}
-    resume = given.get("resume")
+    pairs = [(key, value) for key, _, value in (o.partition("=") for o in overrides)]
+    given = {key.lstrip("+~"): value for key, value in pairs}
+    resume = {key.lstrip("+"): value for key, value in pairs}.get("resume")  # ~resume deletes, resumes nothing
     if not resume or not (Path(resume) / "config.json").is_file():
         return list(overrides)  # training.train names what is missing
     saved = json.loads((Path(resume) / "config.json").read_text())

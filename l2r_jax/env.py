@@ -32,7 +32,7 @@ from mujoco import mjx
 
 from l2r_jax import model as mdl
 from l2r_jax.obstacles import num_obstacles, sample_course
-from l2r_jax.task import (CONTROL_DT, FALL_HEIGHT, OBS_SIZE, PHYSICS_PRECISIONS, EnvConfig, collision_radii,
+from l2r_jax.task import (CONTROL_DT, FALL_HEIGHT, OBS_SIZE, MATMUL_PRECISIONS, EnvConfig, collision_radii,
                           fill_slots, observation, reward, strength_scale)
 
 
@@ -98,7 +98,7 @@ class RunEnv(Env):
 
     def reset(self, rng: jax.Array, obstacles=None, strength=None) -> State:
         """Default pose at rest, activations 0.05, a new course (see ``make_course``)."""
-        with jax.default_matmul_precision(PHYSICS_PRECISIONS[self.config.physics_precision]):
+        with jax.default_matmul_precision(MATMUL_PRECISIONS[self.config.physics_precision]):
             return self._reset(rng, obstacles, strength)
 
     def _reset(self, rng: jax.Array, obstacles=None, strength=None) -> State:
@@ -169,7 +169,7 @@ class RunEnv(Env):
 
     def step(self, state: State, action: jax.Array) -> State:
         """One 10 ms control step; matrix products at ``config.physics_precision``."""
-        with jax.default_matmul_precision(PHYSICS_PRECISIONS[self.config.physics_precision]):
+        with jax.default_matmul_precision(MATMUL_PRECISIONS[self.config.physics_precision]):
             return self._step(state, action)
 
     def _step(self, state: State, action: jax.Array) -> State:

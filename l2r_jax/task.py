@@ -18,7 +18,7 @@ OBS_SIZE = 41
 # Muscles scaled by the (left, right) strengths: iliopsoas_r is 3; the 2017 grader scaled
 # muscle 11 (glut_max_l) instead of iliopsoas_l (12).
 RIGHT_PSOAS, LEFT_PSOAS_2017, LEFT_PSOAS = 3, 11, 12
-PHYSICS_PRECISIONS = {"float32": "float32", "default": None}  # -> jax.default_matmul_precision
+MATMUL_PRECISIONS = {"float32": "float32", "default": None}  # -> jax.default_matmul_precision
 
 
 @dataclasses.dataclass(frozen=True)
@@ -48,8 +48,8 @@ class EnvConfig:
             v = getattr(self, name)
             if v is not None and (not isinstance(v, int) or v < 1):
                 raise ValueError(f"{name} must be a positive int or None, got {v!r}")
-        if self.physics_precision not in PHYSICS_PRECISIONS:
-            raise ValueError(f"physics_precision must be one of {sorted(PHYSICS_PRECISIONS)}, "
+        if self.physics_precision not in MATMUL_PRECISIONS:
+            raise ValueError(f"physics_precision must be one of {sorted(MATMUL_PRECISIONS)}, "
                              f"got {self.physics_precision!r}")
         if self.model_path is not None and not Path(self.model_path).is_file():
             raise ValueError(f"model_path {self.model_path!r} is not a file")

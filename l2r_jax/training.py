@@ -36,7 +36,7 @@ import numpy as np
 
 from l2r_jax import ddpg, naf, offpolicy, parallel, ppo
 from l2r_jax.evaluate import EPISODE_STEPS, eval_metric_names, make_evaluate
-from l2r_jax.task import PHYSICS_PRECISIONS
+from l2r_jax.task import MATMUL_PRECISIONS
 from l2r_jax.transform import OBS_LAYOUTS
 from l2r_jax.wrappers import make_env
 
@@ -67,8 +67,8 @@ class EnvSettings:
     physics_precision: str = "float32"  # or "default": JAX's, TensorFloat32 on H100 (RunEnv's EnvConfig)
 
     def __post_init__(self):
-        if self.physics_precision not in PHYSICS_PRECISIONS:
-            raise ValueError(f"env.physics_precision must be one of {sorted(PHYSICS_PRECISIONS)}, "
+        if self.physics_precision not in MATMUL_PRECISIONS:
+            raise ValueError(f"env.physics_precision must be one of {sorted(MATMUL_PRECISIONS)}, "
                              f"got {self.physics_precision!r}")
         if self.obs not in OBS_LAYOUTS:
             raise ValueError(f"env.obs must be one of {sorted(OBS_LAYOUTS)}, got {self.obs!r}")
@@ -112,8 +112,14 @@ class TrainConfig:
     num_devices: int = 0  # devices to train on, data-parallel (l2r_jax.parallel); 0: every visible one
     distributed: DistributedSettings = dataclasses.field(default_factory=DistributedSettings)
     progress: bool = True  # progress bar on stderr
+    # Matrix products of the networks (and of all but the physics, env.physics_precision):
+    # "float32", or "default": JAX's, TensorFloat32 on H100, float32 on CPU (README, Training).
+    network_precision: str = "float32"
 
     def __post_init__(self):
+        if self.network_precision not in MATMUL_PRECISIONS:
+            raise ValueError(f"network_precision must be one of {sorted(MATMUL_PRECISIONS)}, "
+                             f"got {self.network_precision!r}")
         for name in ("num_envs", "total_steps", "steps_per_epoch", "checkpoint_every", "eval_every", "eval_envs"):
             if getattr(self, name) < 1:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
@@ -219,8 +225,9 @@ def _prepare_run_dir(cfg: TrainConfig, name: str) -> Path:
             raise RunDirError(f"resume={cfg.resume}: no checkpoints/ folder there to resume from")
         saved = {"devices": 1, **json.loads((run_dir / "config.json").read_text())}  # older runs: one device
         saved["env"] = {"physics_precision": "default", **saved.get("env", {})}  # older runs: JAX's precision
+        saved = {"network_precision": "default", **saved}
         mine = {**_jsonable(cfg), "devices": cfg.devices()}
-        changed = [k for k in ("algo", "env", "num_envs", "steps_per_epoch", "seed", "devices")
+        changed = [k for k in ("algo", "env", "num_envs", "steps_per_epoch", "seed", "devices", "network_precision")
                    if saved.get(k) != mine.get(k)]
         if changed:
             raise RunDirError(f"resume={cfg.resume}: {', '.join(changed)} differ from the run's config.json; "
@@ -415,7 +422,8 @@ def train(cfg: TrainConfig) -> Path:
     parallel.initialize(cfg.distributed)
     name = algorithm_name(cfg.algo)
     run_dir = prepare_run_dir(cfg, name)
-    (_train_ppo if name == "ppo" else _train_offpolicy)(cfg, run_dir)
+    with jax.default_matmul_precision(MATMUL_PRECISIONS[cfg.network_precision]):  # traced in here
+        (_train_ppo if name == "ppo" else _train_offpolicy)(cfg, run_dir)
     if _leader():
         plot_learning_curve(run_dir)
     return run_dir

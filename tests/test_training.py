@@ -277,6 +277,13 @@ def test_resume_on_the_command_line_continues_with_the_run_s_own_settings(tmp_pa
             training._prepare_run_dir(train.compose([f"resume={tmp_path}", changed]), "naf")
 
 
+def test_deleting_resume_on_the_command_line_takes_no_run_settings(tmp_path):
+    (tmp_path / "config.json").write_text(json.dumps({"num_envs": 8}))
+    train = import_train_py()
+    assert train.with_run_settings([f"~resume={tmp_path}", "seed=1"]) == [f"~resume={tmp_path}", "seed=1"]
+    assert train.with_run_settings([f"+resume={tmp_path}"]) == ["num_envs=8", f"+resume={tmp_path}"]
+
+
 def test_resume_refuses_a_run_whose_algorithm_settings_match_no_algorithm(tmp_path):
     (tmp_path / "config.json").write_text(json.dumps({"algo": {"gamma": 0.99, "foo": 1}}))
     with pytest.raises(ValueError, match="match no algorithm"):
@@ -292,6 +299,29 @@ def test_runs_from_before_physics_precision_resume_with_jax_s_default_precision(
     assert training._prepare_run_dir(tiny_config(None, resume=str(tmp_path), env=old), "ddpg") == tmp_path
     with pytest.raises(training.RunDirError, match="env differ"):
         training._prepare_run_dir(tiny_config(None, resume=str(tmp_path)), "ddpg")
+
+
+def test_runs_from_before_network_precision_resume_with_jax_s_default_precision(tmp_path):
+    saved = training._jsonable(tiny_config(tmp_path))
+    del saved["network_precision"]  # config.json of a run from before the setting
+    (tmp_path / "config.json").write_text(json.dumps(saved))
+    (tmp_path / "checkpoints").mkdir()
+    old = tiny_config(None, resume=str(tmp_path), network_precision="default")
+    assert training._prepare_run_dir(old, "ddpg") == tmp_path
+    with pytest.raises(training.RunDirError, match="network_precision differ"):
+        training._prepare_run_dir(tiny_config(None, resume=str(tmp_path)), "ddpg")
+
+
+@pytest.mark.parametrize("precision, jax_setting", [("float32", "float32"), ("default", None)])
+def test_the_networks_are_traced_at_network_precision(tmp_path, monkeypatch, precision, jax_setting):
+    seen = []
+    monkeypatch.setattr(training, "_train_offpolicy",
+                        lambda cfg, run_dir: seen.append(jax.config.jax_default_matmul_precision))
+    monkeypatch.setattr(training, "plot_learning_curve", lambda run_dir: None)
+    training.train(tiny_config(tmp_path, network_precision=precision))
+    assert seen == [jax_setting]
+    with pytest.raises(ValueError, match="network_precision must be one of"):
+        tiny_config(tmp_path, network_precision="tf32")
 
 
 def test_resume_after_a_kill_gives_the_same_run(tiny_run, tmp_path, compile_cache):
