@@ -177,10 +177,36 @@ def test_build_rejects_too_many_obstacles():
         mdl.build(21)
 
 
+# Values set by the converter's least-squares fits. Some of those optima are flat (the vasti's
+# via point and wrapping cylinder trade off), so their digits move with numpy, scipy and OpenSim
+# builds; they are checked by what they give, the paths' moment arms and length changes.
+FITTED = {("site", "pos"), ("geom", "pos"), ("geom", "size"), ("muscle", "lengthrange"), ("muscle", "lmin"),
+          ("muscle", "lmax"), ("muscle", "fpmax")}
+
+
 def test_converter_regenerates_the_committed_mjcf(osim_path, tmp_path):
+    """The same elements, names and attributes; every value that is not fitted within 0.1 %; the
+    fitted paths as good as the committed ones (moment arms within 0.5 % of their peak RMS,
+    length changes within 0.2 mm, against the original model's paths)."""
+    import xml.etree.ElementTree as ET
+
     out = tmp_path / "gait.xml"
     convert.main([str(osim_path), "-o", str(out)])
-    assert out.read_text() == mdl.MODEL_PATH.read_text()
+    made, committed = list(ET.parse(out).getroot().iter()), list(ET.parse(mdl.MODEL_PATH).getroot().iter())
+    assert [(e.tag, e.get("name"), e.keys()) for e in made] == [(e.tag, e.get("name"), e.keys()) for e in committed]
+    for a, b in zip(made, committed):
+        for key in a.keys():
+            if (a.tag, key) in FITTED or a.get(key) == b.get(key):
+                continue
+            np.testing.assert_allclose(np.array(a.get(key).split(), float), np.array(b.get(key).split(), float),
+                                       rtol=1e-3, atol=1e-9, err_msg=f"{a.tag} {a.get('name')} {key}")
+    model = osim.load(osim_path)
+    quality = [convert.measure_paths(model, mujoco.MjModel.from_xml_path(str(p))) for p in (out, mdl.MODEL_PATH)]
+    for name, fit in quality[0].items():
+        ref = quality[1][name]
+        assert fit["length_change_max_error_m"] == pytest.approx(ref["length_change_max_error_m"], abs=2e-4), name
+        for coord, arm in fit["moment_arm"].items():
+            assert arm["rms_rel"] == pytest.approx(ref["moment_arm"][coord]["rms_rel"], abs=5e-3), (name, coord)
 
 
 def test_simm_spline_passes_through_knots_and_extends_linearly():
