@@ -64,7 +64,7 @@ class EnvSettings:
     frame_skip: int = 1  # control steps (10 ms) per action
     quirks_2017: bool = True
     max_episode_steps: int = 1000
-    physics_precision: str = "float32"  # or "default": JAX's, TensorFloat32 on H100 (RunEnv's EnvConfig)
+    physics_precision: str = "float32"  # or "default": JAX's (RunEnv's EnvConfig)
 
     def __post_init__(self):
         if self.physics_precision not in MATMUL_PRECISIONS:
@@ -113,7 +113,7 @@ class TrainConfig:
     distributed: DistributedSettings = dataclasses.field(default_factory=DistributedSettings)
     progress: bool = True  # progress bar on stderr
     # Matrix products of the networks (and of all but the physics, env.physics_precision):
-    # "float32", or "default": JAX's, TensorFloat32 on H100, float32 on CPU (README, Training).
+    # "float32", or "default": JAX's (TF32 on recent GPUs, its documentation says; float32 on CPU).
     network_precision: str = "float32"
 
     def __post_init__(self):
