@@ -17,7 +17,6 @@ run with its own settings (``DIR/config.json``) for every key not given (``with_
 from __future__ import annotations
 
 import dataclasses
-import json
 import sys
 from pathlib import Path
 from typing import Any
@@ -73,7 +72,7 @@ def with_run_settings(overrides: list[str]) -> list[str]:
     resume = {key.lstrip("+"): value for key, value in pairs}.get("resume")  # ~resume deletes, resumes nothing
     if not resume or not (Path(resume) / "config.json").is_file():
         return list(overrides)  # training.train names what is missing
-    saved = json.loads((Path(resume) / "config.json").read_text())
+    saved = training.saved_config(resume)
     run = []
     for key, value in saved.items():
         if key in NOT_RESUMED or key in given:

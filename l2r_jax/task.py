@@ -21,6 +21,12 @@ RIGHT_PSOAS, LEFT_PSOAS_2017, LEFT_PSOAS = 3, 11, 12
 MATMUL_PRECISIONS = {"float32": "float32", "default": None}  # -> jax.default_matmul_precision
 
 
+def check_matmul_precision(name: str, value) -> None:
+    """Raise ValueError naming the setting ``name`` unless ``value`` is a key of MATMUL_PRECISIONS."""
+    if value not in MATMUL_PRECISIONS:
+        raise ValueError(f"{name} must be one of {sorted(MATMUL_PRECISIONS)}, got {value!r}")
+
+
 @dataclasses.dataclass(frozen=True)
 class EnvConfig:
     """Settings of ``RunEnv``; defaults are the graded environment's round 1."""
@@ -48,9 +54,7 @@ class EnvConfig:
             v = getattr(self, name)
             if v is not None and (not isinstance(v, int) or v < 1):
                 raise ValueError(f"{name} must be a positive int or None, got {v!r}")
-        if self.physics_precision not in MATMUL_PRECISIONS:
-            raise ValueError(f"physics_precision must be one of {sorted(MATMUL_PRECISIONS)}, "
-                             f"got {self.physics_precision!r}")
+        check_matmul_precision("physics_precision", self.physics_precision)
         if self.model_path is not None and not Path(self.model_path).is_file():
             raise ValueError(f"model_path {self.model_path!r} is not a file")
 

@@ -36,7 +36,7 @@ import numpy as np
 
 from l2r_jax import ddpg, naf, offpolicy, parallel, ppo
 from l2r_jax.evaluate import EPISODE_STEPS, eval_metric_names, make_evaluate
-from l2r_jax.task import MATMUL_PRECISIONS
+from l2r_jax.task import MATMUL_PRECISIONS, check_matmul_precision
 from l2r_jax.transform import OBS_LAYOUTS
 from l2r_jax.wrappers import make_env
 
@@ -67,9 +67,7 @@ class EnvSettings:
     physics_precision: str = "float32"  # or "default": JAX's (RunEnv's EnvConfig)
 
     def __post_init__(self):
-        if self.physics_precision not in MATMUL_PRECISIONS:
-            raise ValueError(f"env.physics_precision must be one of {sorted(MATMUL_PRECISIONS)}, "
-                             f"got {self.physics_precision!r}")
+        check_matmul_precision("env.physics_precision", self.physics_precision)
         if self.obs not in OBS_LAYOUTS:
             raise ValueError(f"env.obs must be one of {sorted(OBS_LAYOUTS)}, got {self.obs!r}")
         if self.frame_skip < 1:
@@ -117,9 +115,7 @@ class TrainConfig:
     network_precision: str = "float32"
 
     def __post_init__(self):
-        if self.network_precision not in MATMUL_PRECISIONS:
-            raise ValueError(f"network_precision must be one of {sorted(MATMUL_PRECISIONS)}, "
-                             f"got {self.network_precision!r}")
+        check_matmul_precision("network_precision", self.network_precision)
         for name in ("num_envs", "total_steps", "steps_per_epoch", "checkpoint_every", "eval_every", "eval_envs"):
             if getattr(self, name) < 1:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
@@ -218,20 +214,38 @@ def prepare_run_dir(cfg: TrainConfig, name: str) -> Path:
     return run_dir
 
 
+def saved_config(run_dir: str | Path) -> dict[str, Any]:
+    """``run_dir/config.json``, with the values that runs from before a setting trained with:
+    one device, and JAX's default matmul precision for the networks and the physics."""
+    saved = {"devices": 1, "network_precision": "default", **json.loads((Path(run_dir) / "config.json").read_text())}
+    return {**saved, "env": {"physics_precision": "default", **saved.get("env", {})}}
+
+
+def _differences(saved: dict, given: dict, prefix: str = "") -> list[str]:
+    """"key: the run's value, the given one" for each key (nested ones as "env.obs") whose values differ."""
+    out = []
+    for key in sorted(set(saved) | set(given)):
+        a, b = saved.get(key), given.get(key)
+        if isinstance(a, dict) and isinstance(b, dict):
+            out += _differences(a, b, f"{prefix}{key}.")
+        elif a != b:
+            out.append(f"{prefix}{key}: {a!r} in the run, {b!r} given")
+    return out
+
+
 def _prepare_run_dir(cfg: TrainConfig, name: str) -> Path:
     if cfg.resume is not None:
         run_dir = Path(cfg.resume)
         if not (run_dir / "checkpoints").is_dir():
             raise RunDirError(f"resume={cfg.resume}: no checkpoints/ folder there to resume from")
-        saved = {"devices": 1, **json.loads((run_dir / "config.json").read_text())}  # older runs: one device
-        saved["env"] = {"physics_precision": "default", **saved.get("env", {})}  # older runs: JAX's precision
-        saved = {"network_precision": "default", **saved}
+        saved = saved_config(run_dir)
         mine = {**_jsonable(cfg), "devices": cfg.devices()}
-        changed = [k for k in ("algo", "env", "num_envs", "steps_per_epoch", "seed", "devices", "network_precision")
-                   if saved.get(k) != mine.get(k)]
+        keys = ("algo", "env", "num_envs", "steps_per_epoch", "seed", "devices", "network_precision")
+        changed = [k for k in keys if saved.get(k) != mine.get(k)]
         if changed:
-            raise RunDirError(f"resume={cfg.resume}: {', '.join(changed)} differ from the run's config.json; "
-                             "only total_steps, intervals and progress may change on resume")
+            values = "; ".join(_differences({k: saved.get(k) for k in keys}, {k: mine.get(k) for k in keys}))
+            raise RunDirError(f"resume={cfg.resume}: {', '.join(changed)} differ from the run's config.json "
+                              f"({values}); only total_steps, intervals and progress may change on resume")
         return run_dir
     run_dir = Path(cfg.run_dir or f"runs/{name}-{time.strftime('%Y%m%d-%H%M%S')}")
     if run_dir.exists() and any(run_dir.iterdir()):

@@ -255,9 +255,10 @@ def test_an_existing_run_dir_is_never_overwritten(tiny_run):
         training.train(tiny_config(tiny_run))
 
 
-def test_resume_refuses_changed_settings(tiny_run):
-    cfg = tiny_config(None, resume=str(tiny_run), num_envs=8)
-    with pytest.raises(training.RunDirError, match="num_envs"):
+def test_resume_refuses_changed_settings_and_names_both_values(tiny_run):
+    cfg = tiny_config(None, resume=str(tiny_run), num_envs=8, env=training.EnvSettings(obs="raw41"))
+    with pytest.raises(training.RunDirError, match=r"env, num_envs differ .*env.obs: 'transformed57' in the run, "
+                                                   r"'raw41' given; num_envs: 4 in the run, 8 given"):
         training.train(cfg)
 
 
@@ -281,7 +282,7 @@ def test_deleting_resume_on_the_command_line_takes_no_run_settings(tmp_path):
     (tmp_path / "config.json").write_text(json.dumps({"num_envs": 8}))
     train = import_train_py()
     assert train.with_run_settings([f"~resume={tmp_path}", "seed=1"]) == [f"~resume={tmp_path}", "seed=1"]
-    assert train.with_run_settings([f"+resume={tmp_path}"]) == ["num_envs=8", f"+resume={tmp_path}"]
+    assert "num_envs=8" in train.with_run_settings([f"+resume={tmp_path}"])
 
 
 def test_resume_refuses_a_run_whose_algorithm_settings_match_no_algorithm(tmp_path):
@@ -290,26 +291,29 @@ def test_resume_refuses_a_run_whose_algorithm_settings_match_no_algorithm(tmp_pa
         import_train_py().with_run_settings([f"resume={tmp_path}"])
 
 
-def test_runs_from_before_physics_precision_resume_with_jax_s_default_precision(tmp_path):
-    saved = training._jsonable(tiny_config(tmp_path))
-    del saved["env"]["physics_precision"]  # config.json of a run from before the setting
-    (tmp_path / "config.json").write_text(json.dumps(saved))
-    (tmp_path / "checkpoints").mkdir()
-    old = training.EnvSettings(physics_precision="default")
-    assert training._prepare_run_dir(tiny_config(None, resume=str(tmp_path), env=old), "ddpg") == tmp_path
-    with pytest.raises(training.RunDirError, match="env differ"):
-        training._prepare_run_dir(tiny_config(None, resume=str(tmp_path)), "ddpg")
+def old_run(run_dir):
+    """The run folder of a run from before the precision settings: JAX's default precision."""
+    saved = training._jsonable(tiny_config(run_dir))
+    del saved["network_precision"], saved["env"]["physics_precision"]
+    (run_dir / "config.json").write_text(json.dumps(saved))
+    (run_dir / "checkpoints").mkdir()
+    return run_dir
 
 
-def test_runs_from_before_network_precision_resume_with_jax_s_default_precision(tmp_path):
-    saved = training._jsonable(tiny_config(tmp_path))
-    del saved["network_precision"]  # config.json of a run from before the setting
-    (tmp_path / "config.json").write_text(json.dumps(saved))
-    (tmp_path / "checkpoints").mkdir()
-    old = tiny_config(None, resume=str(tmp_path), network_precision="default")
+def test_runs_from_before_the_precision_settings_resume_with_jax_s_default_precision(tmp_path):
+    run = str(old_run(tmp_path))
+    old = tiny_config(None, resume=run, network_precision="default",
+                      env=training.EnvSettings(physics_precision="default"))
     assert training._prepare_run_dir(old, "ddpg") == tmp_path
-    with pytest.raises(training.RunDirError, match="network_precision differ"):
-        training._prepare_run_dir(tiny_config(None, resume=str(tmp_path)), "ddpg")
+    with pytest.raises(training.RunDirError, match="env, network_precision differ .*"
+                                                   "env.physics_precision: 'default' in the run, 'float32' given"):
+        training._prepare_run_dir(tiny_config(None, resume=run), "ddpg")
+
+
+def test_runs_from_before_the_precision_settings_resume_on_the_command_line_as_they_ran(tmp_path):
+    resumed = import_train_py().compose([f"resume={old_run(tmp_path)}"])
+    assert (resumed.network_precision, resumed.env.physics_precision) == ("default", "default")
+    assert training._prepare_run_dir(resumed, "ddpg") == tmp_path
 
 
 @pytest.mark.parametrize("precision, jax_setting", [("float32", "float32"), ("default", None)])
@@ -358,6 +362,7 @@ def test_resume_after_a_kill_gives_the_same_run(tiny_run, tmp_path, compile_cach
     (["algo=sac"], "Available options in 'algo'"),
     (["num_envs=many"], "num_envs"),
     (["env.obs=raw42"], "env.obs must be one of"),
+    (["env.physics_precision=tf32"], "env.physics_precision must be one of ['default', 'float32'], got 'tf32'"),
     (["algo.gamma=1.5"], "algo.gamma must be in"),
     (["resume=/nonexistent/run"], "no checkpoints/ folder"),
     (["algo=ppo", "num_envs=3"], "num_envs=3 must divide algo.batch_size * algo.num_minibatches"),
