@@ -39,11 +39,18 @@ class Compiled:
 @pytest.fixture(scope="session", autouse=True)
 def compile_cache(tmp_path_factory):
     """A persistent XLA cache for the whole session, shared with the subprocesses and notebook
-    kernels given its path, so that a program compiles once (unless it holds host callbacks)."""
+    kernels run with ``cache_env``, so that a program compiles once (unless it holds host callbacks)."""
     path = tmp_path_factory.mktemp("xla_cache")
     jax.config.update("jax_compilation_cache_dir", str(path))
     jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
     return path
+
+
+@pytest.fixture(scope="session")
+def cache_env(compile_cache):
+    """Environment variables for a subprocess that shares ``compile_cache``."""
+    return {**os.environ, "JAX_COMPILATION_CACHE_DIR": str(compile_cache),
+            "JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS": "0"}
 
 
 @pytest.fixture(scope="session")

@@ -2,7 +2,6 @@
 
 import ast
 import json
-import os
 import sys
 from pathlib import Path
 
@@ -34,7 +33,7 @@ def test_committed_without_outputs():
     assert nb.metadata.kernelspec.name == "python3"
 
 
-def test_runs_top_to_bottom_at_small_sizes(tmp_path, compile_cache):
+def test_runs_top_to_bottom_at_small_sizes(tmp_path, cache_env):
     nb = nbformat.read(NOTEBOOK, as_version=4)
     index = _parameters_cell(nb)
     defined = {t.id for node in ast.parse(nb.cells[index].source).body for t in node.targets}
@@ -43,9 +42,8 @@ def test_runs_top_to_bottom_at_small_sizes(tmp_path, compile_cache):
     injected = [f"{k} = {v!r}" for k, v in {**SMALL, "RUN_DIR": str(run_dir)}.items()]
     injected.append(f"import sys; assert sys.executable == {sys.executable!r}, sys.executable  # this interpreter")
     nb.cells.insert(index + 1, nbformat.v4.new_code_cell("\n".join(injected)))
-    env = {**os.environ, "JAX_COMPILATION_CACHE_DIR": str(compile_cache), "JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS": "0"}
     client = nbclient.NotebookClient(nb, timeout=300, kernel_name="python3", resources={"metadata": {"path": str(ROOT)}})
-    client.execute(env=env)  # raises CellExecutionError naming the cell that failed
+    client.execute(env=cache_env)  # raises CellExecutionError naming the cell that failed
 
     policy = load_policy(run_dir / "policy.npz")
     assert policy.algo == "ddpg" and policy.obs_layout == "transformed57"

@@ -2,7 +2,6 @@
 
 import dataclasses
 import json
-import os
 import signal
 import subprocess
 import sys
@@ -328,14 +327,12 @@ def test_the_networks_are_traced_at_network_precision(tmp_path, monkeypatch, pre
         tiny_config(tmp_path, network_precision="tf32")
 
 
-def test_resume_after_a_kill_gives_the_same_run(tiny_run, tmp_path, compile_cache):
+def test_resume_after_a_kill_gives_the_same_run(tiny_run, tmp_path, cache_env):
     """Kill train.py (SIGKILL) after its checkpoint at 80 steps, resume: the metrics and the
     policy equal those of the run that was never interrupted, bit for bit."""
     run_dir = tmp_path / "killed"
-    env = {**os.environ, "JAX_COMPILATION_CACHE_DIR": str(compile_cache),
-           "JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS": "0"}
     proc = subprocess.Popen([sys.executable, "train.py", *TINY_CLI, "total_steps=400", f"run_dir={run_dir}"],
-                            cwd=ROOT, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+                            cwd=ROOT, env=cache_env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
     deadline = time.time() + 600
     while not (run_dir / "checkpoints" / "80").is_dir():
         assert proc.poll() is None, proc.stderr.read().decode()[-2000:]
