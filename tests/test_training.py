@@ -281,7 +281,8 @@ def test_deleting_resume_on_the_command_line_takes_no_run_settings(tmp_path):
     (tmp_path / "config.json").write_text(json.dumps({"num_envs": 8}))
     train = import_train_py()
     assert train.with_run_settings([f"~resume={tmp_path}", "seed=1"]) == [f"~resume={tmp_path}", "seed=1"]
-    assert "num_envs=8" in train.with_run_settings([f"+resume={tmp_path}"])
+    assert train.with_run_settings([f"+resume={tmp_path}"]) == [  # with saved_config's defaults of older runs
+        "network_precision='default'", "num_envs=8", "env.physics_precision='default'", f"+resume={tmp_path}"]
 
 
 def test_resume_refuses_a_run_whose_algorithm_settings_match_no_algorithm(tmp_path):
