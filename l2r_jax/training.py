@@ -221,15 +221,15 @@ def saved_config(run_dir: str | Path) -> dict[str, Any]:
     return {**saved, "env": {"physics_precision": "default", **saved.get("env", {})}}
 
 
-def _differences(saved: dict, given: dict, prefix: str = "") -> list[str]:
-    """"key: the run's value, the given one" for each key (nested ones as "env.obs") whose values differ."""
+def _differences(saved: dict, given: dict, prefix: str = "") -> list[tuple[str, Any, Any]]:
+    """(key, the run's value, the given one) for each key (nested ones as "env.obs") whose values differ."""
     out = []
     for key in sorted(set(saved) | set(given)):
         a, b = saved.get(key), given.get(key)
         if isinstance(a, dict) and isinstance(b, dict):
             out += _differences(a, b, f"{prefix}{key}.")
         elif a != b:
-            out.append(f"{prefix}{key}: {a!r} in the run, {b!r} given")
+            out.append((f"{prefix}{key}", a, b))
     return out
 
 
@@ -241,9 +241,10 @@ def _prepare_run_dir(cfg: TrainConfig, name: str) -> Path:
         saved = saved_config(run_dir)
         mine = {**_jsonable(cfg), "devices": cfg.devices()}
         keys = ("algo", "env", "num_envs", "steps_per_epoch", "seed", "devices", "network_precision")
-        changed = [k for k in keys if saved.get(k) != mine.get(k)]
-        if changed:
-            values = "; ".join(_differences({k: saved.get(k) for k in keys}, {k: mine.get(k) for k in keys}))
+        differences = _differences({k: saved.get(k) for k in keys}, {k: mine.get(k) for k in keys})
+        if differences:
+            changed = dict.fromkeys(key.split(".")[0] for key, _, _ in differences)
+            values = "; ".join(f"{key}: {a!r} in the run, {b!r} given" for key, a, b in differences)
             raise RunDirError(f"resume={cfg.resume}: {', '.join(changed)} differ from the run's config.json "
                               f"({values}); only total_steps, intervals and progress may change on resume")
         return run_dir
