@@ -44,14 +44,14 @@ def tf32_dense(x: jax.Array, w: jax.Array) -> jax.Array:
 
 
 def _forward(x, w):
-    return tf32_dense(x, w), (x, w)
+    x, w = tf32(x), tf32(w)
+    return x @ w, (x, w)  # the rounded operands, for the gradient's products
 
 
 def _backward(residuals, g):
     x, w = residuals
     g = tf32(g)
-    rows = g.reshape(-1, g.shape[-1])
-    return g @ tf32(w).T, (tf32(x).reshape(-1, x.shape[-1]).T @ rows).astype(w.dtype)
+    return g @ w.T, x.reshape(-1, x.shape[-1]).T @ g.reshape(-1, g.shape[-1])
 
 
 tf32_dense.defvjp(_forward, _backward)
