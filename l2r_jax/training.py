@@ -6,6 +6,8 @@ epochs of whole updates, see ``_train_ppo``), and around them, the same for ever
 
 - ``run_dir/metrics.csv`` and TensorBoard events: env steps, wall time, env steps/s, training
   episodes' distance and steps, losses, evaluation (``l2r_jax.evaluate``);
+- ``run_dir/system.jsonl``: the package versions, devices and host CPU of each start and resume
+  (``l2r_jax.system``);
 - ``run_dir/checkpoints/<env_steps>``: Orbax checkpoints every ``checkpoint_every`` env steps
   and at the end. DDPG and NAF save the whole training state, and ``resume=run_dir`` gives the
   same numbers as a run that was never interrupted; PPO saves networks and normalizer, and
@@ -36,6 +38,7 @@ import numpy as np
 
 from l2r_jax import ddpg, naf, offpolicy, parallel, ppo
 from l2r_jax.evaluate import EPISODE_STEPS, eval_metric_names, make_evaluate
+from l2r_jax.system import append_system_record
 from l2r_jax.task import MATMUL_PRECISIONS, check_matmul_precision
 from l2r_jax.transform import OBS_LAYOUTS
 from l2r_jax.wrappers import make_env
@@ -183,6 +186,7 @@ class RunLog:
             writer.writeheader()
             writer.writerows(rows)
         self.tb = SummaryWriter(str(run_dir / "tb"), purge_step=resume_step)
+        append_system_record(run_dir / "system.jsonl", resume_step or 0)
 
     def write(self, env_steps: int, wall_s: float, metrics: dict[str, float]):
         if not self.active:

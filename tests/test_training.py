@@ -10,10 +10,12 @@ from pathlib import Path
 
 import jax
 import jax.numpy as jnp
+import mujoco
 import numpy as np
 import pytest
 
-from l2r_jax import ddpg, normalizer, offpolicy, replay, training
+from l2r_jax import ddpg, normalizer, offpolicy, replay, system, training
+from l2r_jax.compat import XLA_CPU_FLAG
 from l2r_jax.policy import load_policy, save_policy
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -162,6 +164,18 @@ def test_a_run_writes_metrics_checkpoints_policy_and_curve(tiny_run):
     assert [r["env_steps"] for r in metrics if "eval/distance_m_20" in r] == [200, 400]
     assert sorted(int(p.name) for p in (tiny_run / "checkpoints").iterdir()) == [320, 360, 400]  # 3 kept
     assert any((tiny_run / "tb").iterdir())
+
+
+def system_records(run_dir):
+    return [json.loads(line) for line in (run_dir / "system.jsonl").read_text().splitlines()]
+
+
+def test_a_run_records_the_stack_and_machine_it_ran_on(tiny_run):
+    [record] = system_records(tiny_run)
+    assert record["env_steps"] == 0 and record["backend"] == jax.default_backend()
+    assert record["packages"]["jax"] == jax.__version__ and record["packages"]["mujoco"] == mujoco.__version__
+    assert record["devices"] == [d.device_kind for d in jax.devices()] and record["cpu"] == system.cpu_model()
+    assert record["avx512"] in (True, False) and XLA_CPU_FLAG in record["xla_flags"]
 
 
 def test_exported_policy_runs_in_numpy_like_the_actor(tiny_run):
@@ -344,6 +358,8 @@ def test_resume_after_a_kill_gives_the_same_run(tiny_run, tmp_path, cache_env):
     assert not (run_dir / "policy.npz").exists()  # it died mid-run
 
     training.train(tiny_config(None, resume=str(run_dir)))
+    killed, resumed = system_records(run_dir)  # a line per start, at the env step it starts from
+    assert killed["env_steps"] == 0 and resumed["env_steps"] >= 80 and resumed["env_steps"] % 40 == 0
     strip = lambda rows: [{k: v for k, v in r.items() if k not in ("wall_s", "perf/env_steps_per_s")} for r in rows]
     assert strip(training.read_metrics(run_dir)) == strip(training.read_metrics(tiny_run))
     for name in ("policy.npz", "policy_best.npz"):
