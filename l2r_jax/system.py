@@ -39,7 +39,7 @@ def _version(name: str) -> str | None:
 
 
 def system_info() -> dict:
-    """The stack and machine of this process (JAX's devices: call after JAX may start)."""
+    """The stack and machine of this process; starts JAX's backends (``jax.devices()``) if not yet started."""
     cpuinfo = _cpuinfo()
     return {
         "time_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
