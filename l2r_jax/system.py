@@ -1,9 +1,11 @@
 """What a run ran on: package versions, devices and host CPU, one JSON line per start of a run
 (``run_dir/system.jsonl``), so that a run's numbers can be told apart by the machine and stack
-that produced them (the same command gives other numbers on another CPU or jaxlib)."""
+that produced them (a command that repeats bit for bit on one host gave other numbers on another
+host or venv: README, "TF32 emulated on the CPU")."""
 
 from __future__ import annotations
 
+import functools
 import json
 import os
 import platform
@@ -16,6 +18,7 @@ import jax
 PACKAGES = ("jax", "jaxlib", "mujoco", "mujoco-mjx", "brax", "flax", "optax", "orbax-checkpoint", "numpy")
 
 
+@functools.cache  # the host does not change under a process
 def _cpuinfo() -> str:
     try:
         return Path("/proc/cpuinfo").read_text()  # Linux only
