@@ -13,7 +13,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import platform
 import sys
 import tempfile
 import time
@@ -29,6 +28,7 @@ import numpy as np  # noqa: E402
 
 from l2r_jax import model as mdl  # noqa: E402
 from l2r_jax.policy import load_policy, save_policy  # noqa: E402
+from l2r_jax.system import cpu_model  # noqa: E402
 from l2r_jax.transform import OBS_LAYOUTS  # noqa: E402
 
 TARGET = 5000.0  # control steps/s
@@ -145,7 +145,7 @@ def main(argv=None) -> int:
         ("transformed57, difficulty 2, 10 obstacles + mp4 640x360 every 2nd step", "transformed57", 2, 10, 1, True),
     ]
     rows = []
-    print(f"CPU runner, 1 core (core {core}) of {platform.processor() or platform.machine()}, mujoco {mujoco.__version__}, "
+    print(f"CPU runner, 1 core (core {core}) of {cpu_model()}, mujoco {mujoco.__version__}, "
           f"numpy {np.__version__}; policy MLP {'x'.join(map(str, HIDDEN))} + layer norm; target {TARGET:.0f} steps/s\n")
     print("| configuration | control steps/s | x target | episodes (mean steps) |")
     print("|---|---:|---:|---:|")

@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import platform
 
 import jax
 import mujoco
@@ -20,6 +19,7 @@ from mujoco import mjx
 
 import l2r_jax
 from l2r_jax.speed import c_mujoco_rate, mjx_rate
+from l2r_jax.system import cpu_model
 
 
 LEVERS = [  # (label, RunEnv settings, physics options changed for profiling only)
@@ -49,7 +49,7 @@ def main():
     device = jax.devices()[0]
     name = getattr(device, "device_kind", str(device))
     print(f"device: {name} ({jax.default_backend()}), jax {jax.__version__}, "
-          f"mujoco {mujoco.__version__}, {platform.processor() or platform.machine()}", flush=True)
+          f"mujoco {mujoco.__version__}, {cpu_model()}", flush=True)
     rows = []
 
     def save():  # after every row, so a run cut short keeps what it measured

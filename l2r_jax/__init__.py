@@ -4,9 +4,9 @@
 ``python -m l2r_jax.convert`` do not import JAX and MJX.
 """
 
-from l2r_jax.compat import apply_xla_cpu_workaround
+from l2r_jax.compat import apply_xla_cpu_flags
 
-apply_xla_cpu_workaround()
+apply_xla_cpu_flags()
 
 _EXPORTS = {
     "RunEnv": "l2r_jax.env", "Course": "l2r_jax.env", "EnvConfig": "l2r_jax.task",

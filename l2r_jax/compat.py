@@ -1,9 +1,15 @@
-"""Work-arounds for bugs of the pinned stack. Each is tested; remove it when a fixed release is pinned.
+"""Work-arounds for bugs and slow paths of the pinned stack. Each is tested; remove it when a
+fixed release is pinned.
 
-XLA:CPU deadlock (jaxlib 0.10.2): a jitted ``lax.scan`` over batched MJX steps of 512 or more
-envs never returns on a 2-core CPU (every XLA thread parked on a futex; 128 envs run). Turning
-off XLA:CPU's concurrency-optimized scheduler avoids it. The flag must be in ``XLA_FLAGS``
-before JAX starts its CPU backend, so ``l2r_jax`` sets it on import.
+XLA:CPU flags, set in ``XLA_FLAGS`` when ``l2r_jax`` is imported (XLA reads them when JAX starts
+its CPU backend; a flag the user's ``XLA_FLAGS`` already names is left as the user set it):
+
+- deadlock (jaxlib 0.10.2): a jitted ``lax.scan`` over batched MJX steps of 512 or more envs
+  never returns on a 2-core CPU (every XLA thread parked on a futex; 128 envs run). Turning off
+  the concurrency-optimized scheduler avoids it.
+- slow compiles (jaxlib 0.10.2): XLA:CPU's fusion emitters, its default, compile the env's step
+  about 25 % slower than its older emitters, for code as fast (``benchmarks/cpu_compile.py``).
+  Compiling is most of a CPU test run and of a short CPU training run.
 
 brax 0.14.2 on jax >= 0.10: brax's PPO calls ``jax.device_put_replicated``, which jax 0.10
 removed; ``install_jax_shims_for_brax`` (called by ``l2r_jax.ppo``) puts a faithful one back.
@@ -15,23 +21,29 @@ import os
 import sys
 import warnings
 
-XLA_CPU_FLAG = "--xla_cpu_enable_concurrency_optimized_scheduler=false"
+XLA_CPU_FLAGS = ("--xla_cpu_enable_concurrency_optimized_scheduler=false", "--xla_cpu_use_fusion_emitters=false")
 
 
-def apply_xla_cpu_workaround() -> None:
+def _flag_name(flag: str) -> str:
+    return flag.lstrip("-").split("=", 1)[0]
+
+
+def apply_xla_cpu_flags() -> None:
+    """Add each of ``XLA_CPU_FLAGS`` that ``XLA_FLAGS`` does not name yet; warn if JAX has started."""
     flags = os.environ.get("XLA_FLAGS", "")
-    if "xla_cpu_enable_concurrency_optimized_scheduler" in flags:
-        return  # the user chose
-    os.environ["XLA_FLAGS"] = f"{flags} {XLA_CPU_FLAG}".strip()
+    missing = [f for f in XLA_CPU_FLAGS if _flag_name(f) not in flags]
+    if not missing:
+        return  # in effect, or the user chose
+    os.environ["XLA_FLAGS"] = " ".join([flags, *missing]).strip()
     if "jax" in sys.modules:
         from jax._src import xla_bridge
 
         initialized = getattr(xla_bridge, "backends_are_initialized", None)  # private: may go away
         if initialized is not None and initialized():
             warnings.warn(
-                f"JAX was initialized before l2r_jax was imported, so {XLA_CPU_FLAG} (a work-around "
-                "for an XLA:CPU deadlock with >= 512 envs) is not in effect; import l2r_jax first "
-                "or put it in XLA_FLAGS.", RuntimeWarning, stacklevel=3)
+                f"JAX was initialized before l2r_jax was imported, so {' '.join(missing)} (work-arounds "
+                "for an XLA:CPU deadlock with >= 512 envs and for slow compiles) are not in effect; "
+                "import l2r_jax first or put them in XLA_FLAGS.", RuntimeWarning, stacklevel=3)
 
 
 # --- brax 0.14.2 on jax >= 0.10 ---------------------------------------------------------------

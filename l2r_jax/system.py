@@ -13,8 +13,6 @@ import time
 from importlib import metadata
 from pathlib import Path
 
-import jax
-
 PACKAGES = ("jax", "jaxlib", "mujoco", "mujoco-mjx", "brax", "flax", "optax", "orbax-checkpoint", "numpy")
 
 
@@ -43,6 +41,8 @@ def _version(name: str) -> str | None:
 
 def system_info() -> dict:
     """The stack and machine of this process; starts JAX's backends (``jax.devices()``) if not yet started."""
+    import jax  # here, so that ``cpu_model`` serves the numpy-only CPU runner without importing JAX
+
     cpuinfo = _cpuinfo()
     return {
         "time_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),

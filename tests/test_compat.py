@@ -7,7 +7,7 @@ from pathlib import Path
 
 import pytest
 
-from l2r_jax.compat import XLA_CPU_FLAG
+from l2r_jax.compat import XLA_CPU_FLAGS
 
 ROOT = Path(__file__).parent.parent
 
@@ -22,12 +22,21 @@ print(int(state.info["steps"].sum()))
 """
 
 
-def test_importing_l2r_jax_sets_the_xla_cpu_flag():
-    assert XLA_CPU_FLAG in os.environ["XLA_FLAGS"]
+def test_importing_l2r_jax_sets_the_xla_cpu_flags():
+    assert all(flag in os.environ["XLA_FLAGS"].split() for flag in XLA_CPU_FLAGS)
+
+
+def test_a_flag_the_user_set_is_left_as_set():
+    code = "import os, l2r_jax; print(os.environ['XLA_FLAGS'])"
+    env = {**os.environ, "XLA_FLAGS": "--xla_cpu_use_fusion_emitters=true"}
+    out = subprocess.run([sys.executable, "-c", code], env=env, cwd=ROOT, capture_output=True, text=True, check=True)
+    flags = out.stdout.split()
+    assert "--xla_cpu_use_fusion_emitters=true" in flags and "--xla_cpu_use_fusion_emitters=false" not in flags
+    assert "--xla_cpu_enable_concurrency_optimized_scheduler=false" in flags
 
 
 def test_batched_scan_of_512_envs_finishes_on_cpu():
-    """Without the flag this rollout never returned on 2 cores (jaxlib 0.10.2)."""
+    """Without the scheduler flag this rollout never returned on 2 cores (jaxlib 0.10.2)."""
     env = {k: v for k, v in os.environ.items() if k != "XLA_FLAGS"}
     out = subprocess.run([sys.executable, "-c", ROLLOUT_512], env={**env, "JAX_PLATFORMS": "cpu"},
                          cwd=ROOT, capture_output=True, text=True, timeout=600, check=True)

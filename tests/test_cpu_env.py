@@ -16,8 +16,8 @@ from l2r_jax.obstacles import obstacles_2017
 from l2r_jax.task import observation, reward
 
 
-def test_imports_no_jax():
-    code = "import sys, l2r_jax.cpu_env; assert 'jax' not in sys.modules, 'jax imported'"
+def test_imports_no_jax():  # system: the CPU runner's benchmark names the host CPU with it
+    code = "import sys, l2r_jax.cpu_env, l2r_jax.system; assert 'jax' not in sys.modules, 'jax imported'"
     subprocess.run([sys.executable, "-c", code], check=True, cwd=Path(__file__).parent.parent)
 
 

@@ -121,51 +121,61 @@ def test_episode_ends_when_the_pelvis_drops_below_065(passive_fall):
     assert np.asarray(passive_fall.info["truncation"])[t] == 0
 
 
-AGREEMENT_SCRIPT = """
-import sys, jax, numpy as np, mujoco
-jax.config.update("jax_enable_x64", sys.argv[1] == "64")
+def random_excitations(steps):
+    return np.random.default_rng(0).uniform(0, 1, (steps, 18))
+
+
+def c_mujoco_qpos(env, actions):
+    """qpos after each control step of C MuJoCo (float64) from the default pose."""
+    m = env.mj_model
+    d = mujoco.MjData(m)
+    mujoco.mj_resetDataKeyframe(m, d, 0)
+    qpos = []
+    for a in actions:
+        mdl.control_step(m, d, mdl.LigamentReader(env.layout), a, env.n_substeps)
+        qpos.append(d.qpos.copy())
+    return np.array(qpos)
+
+
+FLOAT64_SCRIPT = """
+import sys, jax, numpy as np
+jax.config.update("jax_enable_x64", True)
 import jax.numpy as jnp
 import l2r_jax
-from l2r_jax import model as mdl
 env = l2r_jax.RunEnv(auto_reset=False)
-actions = np.random.default_rng(0).uniform(0, 1, (100, 18))
 def body(s, a):
     s = env.step(s, a)
     return s, s.pipeline_state.qpos
-_, qpos_mjx = jax.jit(lambda s, a: jax.lax.scan(body, s, a))(env.reset(jax.random.PRNGKey(0)), jnp.asarray(actions))
-m = env.mj_model
-d = mujoco.MjData(m)
-mujoco.mj_resetDataKeyframe(m, d, 0)
-qpos_c = []
-for a in actions:
-    mdl.control_step(m, d, mdl.LigamentReader(env.layout), a, env.n_substeps)
-    qpos_c.append(d.qpos.copy())
-np.save(sys.argv[2], np.stack([np.array(qpos_c), np.asarray(qpos_mjx, float)]))
+_, qpos = jax.jit(lambda s, a: jax.lax.scan(body, s, a))(env.reset(jax.random.PRNGKey(0)), jnp.asarray(np.load(sys.argv[1])))
+np.save(sys.argv[2], np.asarray(qpos))
 """
 
 
-def agreement(tmp_path, precision):
+def test_mjx_agrees_with_c_mujoco_over_100_control_steps_in_float64(tmp_path, flat_no_reset):
+    """Same model, same law: in float64 MJX follows C MuJoCo to rounding over 1 s of random
+    excitation (in a subprocess: x64 is fixed when JAX starts)."""
     import subprocess
     import sys
 
-    out = tmp_path / f"qpos{precision}.npy"
-    subprocess.run([sys.executable, "-c", AGREEMENT_SCRIPT, precision, str(out)], check=True,
-                   cwd=Path(__file__).parent.parent)
-    qpos_c, qpos_mjx = np.load(out)
-    return qpos_c, np.abs(qpos_c - qpos_mjx).max(axis=1)
-
-
-def test_mjx_agrees_with_c_mujoco_over_100_control_steps_in_float64(tmp_path):
-    """Same model, same law: in float64 MJX follows C MuJoCo to rounding over 1 s of random excitation."""
-    qpos_c, err = agreement(tmp_path, "64")
+    actions = random_excitations(100)
+    np.save(tmp_path / "actions.npy", actions)
+    subprocess.run([sys.executable, "-c", FLOAT64_SCRIPT, str(tmp_path / "actions.npy"), str(tmp_path / "qpos.npy")],
+                   check=True, cwd=Path(__file__).parent.parent)
+    qpos_c = c_mujoco_qpos(flat_no_reset.env, actions)
+    err = np.abs(qpos_c - np.load(tmp_path / "qpos.npy")).max(axis=1)
     assert (qpos_c[:, 1] < 0.65).any()  # the run includes the fall and the contacts it makes
     assert err.max() < 1e-9, err.max()
 
 
-def test_mjx_in_float32_stays_close_to_c_mujoco_until_the_fall(tmp_path):
-    """float32 rounding, amplified by the stiff knee equalities and contacts: measured 2.4e-2 (m or
-    rad) at most, a transient of the right ankle angle at step 36 (this seed; seeds 1, 2: 1.1e-2, 3.3e-3)."""
-    qpos_c, err = agreement(tmp_path, "32")
+def test_mjx_in_float32_stays_close_to_c_mujoco_until_the_fall(flat_no_reset):
+    """float32 rounding, amplified by the stiff knee equalities and contacts: measured 6.6e-3 (m or
+    rad) at most before the fall (step 72), a transient of the right ankle angle at step 39 (this
+    seed; seeds 1, 2: 9.9e-3, 6.6e-3; 2026-12-18, either XLA:CPU emitter). 200 steps: the shape of
+    the passive fall's rollout, so that its compiled program serves."""
+    actions = random_excitations(200)
+    _, traj = flat_no_reset.rollout(first(flat_no_reset.reset_batch(n=1)), jnp.asarray(actions, jnp.float32))
+    qpos_c = c_mujoco_qpos(flat_no_reset.env, actions)
+    err = np.abs(qpos_c - np.asarray(traj.pipeline_state.qpos, float)).max(axis=1)
     fall = np.argmax(qpos_c[:, 1] < 0.65)
     assert fall > 30
     assert err[:10].max() < 1e-3 and err[:fall].max() < 0.03, err[:fall].max()

@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 
 from l2r_jax import ddpg, normalizer, offpolicy, replay, system, training
-from l2r_jax.compat import XLA_CPU_FLAG
+from l2r_jax.compat import XLA_CPU_FLAGS
 from l2r_jax.policy import load_policy, save_policy
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -175,7 +175,7 @@ def test_a_run_records_the_stack_and_machine_it_ran_on(tiny_run):
     assert record["env_steps"] == 0 and record["backend"] == jax.default_backend()
     assert record["packages"]["jax"] == jax.__version__ and record["packages"]["mujoco"] == mujoco.__version__
     assert record["devices"] == [d.device_kind for d in jax.devices()] and record["cpu"] == system.cpu_model()
-    assert record["avx512"] in (True, False) and XLA_CPU_FLAG in record["xla_flags"]
+    assert record["avx512"] in (True, False) and all(f in record["xla_flags"] for f in XLA_CPU_FLAGS)
 
 
 def test_exported_policy_runs_in_numpy_like_the_actor(tiny_run):
