@@ -8,7 +8,8 @@ its CPU backend; a flag the user's ``XLA_FLAGS`` already names is left as the us
   never returns on a 2-core CPU (every XLA thread parked on a futex; 128 envs run). Turning off
   the concurrency-optimized scheduler avoids it.
 - slow compiles (jaxlib 0.10.2): with XLA:CPU's fusion emitters, its default, off, the env's
-  batched step compiles in 25 to 28 % less time, into code as fast (``benchmarks/cpu_compile.py``).
+  batched step compiles in 21 to 28 % less time, into code as fast within 6 %
+  (``benchmarks/cpu_compile.py``).
   Compiling is most of a CPU test run and of a short CPU training run.
 
 brax 0.14.2 on jax >= 0.10: brax's PPO calls ``jax.device_put_replicated``, which jax 0.10
