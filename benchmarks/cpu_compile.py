@@ -47,8 +47,7 @@ def main():
     rows = []
     for r in range(args.rounds):
         for label, flag in SETTINGS.items():
-            env = {**os.environ, "XLA_FLAGS": f"{flag} --xla_cpu_enable_concurrency_optimized_scheduler=false",
-                   "JAX_PLATFORMS": "cpu"}
+            env = {**os.environ, "XLA_FLAGS": flag, "JAX_PLATFORMS": "cpu"}  # l2r_jax adds its other flags
             out = subprocess.run([sys.executable, "-c", CHILD, str(args.steps), *map(str, args.num_envs)],
                                  env=env, capture_output=True, text=True, check=True)
             for line in (ln for ln in out.stdout.splitlines() if ln.startswith("{")):  # MJX prints notes too

@@ -1,5 +1,7 @@
 """RunEnv, the graded 2017 environment in MJX: the specification as tests."""
 
+import subprocess
+import sys
 from pathlib import Path
 
 import brax.envs.base
@@ -130,9 +132,9 @@ def c_mujoco_qpos(env, actions):
     m = env.mj_model
     d = mujoco.MjData(m)
     mujoco.mj_resetDataKeyframe(m, d, 0)
-    qpos = []
+    ligaments, qpos = mdl.LigamentReader(env.layout), []
     for a in actions:
-        mdl.control_step(m, d, mdl.LigamentReader(env.layout), a, env.n_substeps)
+        mdl.control_step(m, d, ligaments, a, env.n_substeps)
         qpos.append(d.qpos.copy())
     return np.array(qpos)
 
@@ -154,9 +156,6 @@ np.save(sys.argv[2], np.asarray(qpos))
 def test_mjx_agrees_with_c_mujoco_over_100_control_steps_in_float64(tmp_path, flat_no_reset):
     """Same model, same law: in float64 MJX follows C MuJoCo to rounding over 1 s of random
     excitation (in a subprocess: x64 is fixed when JAX starts)."""
-    import subprocess
-    import sys
-
     actions = random_excitations(100)
     np.save(tmp_path / "actions.npy", actions)
     subprocess.run([sys.executable, "-c", FLOAT64_SCRIPT, str(tmp_path / "actions.npy"), str(tmp_path / "qpos.npy")],
