@@ -15,6 +15,8 @@ from l2r_jax.cpu_env import CpuRunEnv
 from l2r_jax.obstacles import obstacles_2017
 from l2r_jax.task import observation, reward
 
+from conftest import NUM_ENVS
+
 
 def test_imports_no_jax():  # system: the CPU runner's benchmark names the host CPU with it
     code = "import sys, l2r_jax.cpu_env, l2r_jax.system; assert 'jax' not in sys.modules, 'jax imported'"
@@ -33,15 +35,21 @@ def test_follows_the_mjx_env_on_a_graded_course(round2):
         rewards_cpu.append(r)
         assert not done
     state = jax.jit(round2.env.reset)(jax.random.PRNGKey(0), obstacles, strength)
-    _, traj = round2.rollout(state, jnp.asarray(actions))
     np.testing.assert_allclose(obs_cpu[0], state.obs, atol=1e-5)
+    # test_env's batched step, on copies of this env: one program fewer to compile
+    batch = jax.tree.map(lambda x: jnp.broadcast_to(x, (NUM_ENVS, *jnp.shape(x))), state)
+    mjx, rewards_mjx = [], []
+    for a in actions[:10]:
+        batch = round2.step(batch, jnp.broadcast_to(a, (NUM_ENVS, 18)))
+        mjx.append(np.asarray(batch.obs[0]))
+        rewards_mjx.append(float(batch.reward[0]))
     # float64 here, float32 in MJX: positions agree to 2 mm / 2 mrad, velocities to 0.2 (rad or m)/s.
     velocity = np.zeros(41, bool)
     velocity[[3, 4, 5, *range(12, 18), 20, 21]] = True
-    cpu, mjx = np.array(obs_cpu[1:11]), np.asarray(traj.obs[:10])
+    cpu, mjx = np.array(obs_cpu[1:11]), np.array(mjx)
     np.testing.assert_allclose(cpu[:, ~velocity], mjx[:, ~velocity], atol=2e-3)
     np.testing.assert_allclose(cpu[:, velocity], mjx[:, velocity], atol=0.2)
-    np.testing.assert_allclose(rewards_cpu[:10], traj.reward[:10], atol=1e-4)
+    np.testing.assert_allclose(rewards_cpu[:10], rewards_mjx, atol=1e-4)
 
 
 def test_strength_and_radius_follow_the_course():

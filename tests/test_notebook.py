@@ -10,14 +10,19 @@ import nbformat
 
 from conftest import NUM_ENVS
 from l2r_jax.policy import load_policy
+from test_training import TINY, TINY_ALGO
 
 ROOT = Path(__file__).resolve().parent.parent
 NOTEBOOK = ROOT / "notebooks" / "quickstart.ipynb"
-# training as small as test_training's (400 env steps), a 20-step rollout, 2 CPU-runner episodes;
-# the rollout's batch as conftest's, so that its programs come from the session's compile cache
-# (test_env compiles them first)
-SMALL = dict(NUM_ENVS=NUM_ENVS, ROLLOUT_STEPS=20, TOTAL_STEPS=400, STEPS_PER_EPOCH=10, LEARNING_STARTS=16,
-             BATCH_SIZE=16, EVAL_ENVS=2, EVAL_EPISODE_STEPS=20, EPISODES=2)
+# a 20-step rollout of conftest's batch, training at test_training's tiny settings, 2 CPU-runner
+# episodes: the rollout's and the training's programs are test_env's and test_training's, so that
+# they compile once in the session (the compile cache)
+assert TINY["num_envs"] == NUM_ENVS
+SMALL = dict(NUM_ENVS=NUM_ENVS, ROLLOUT_STEPS=20, TOTAL_STEPS=TINY["total_steps"],
+             STEPS_PER_EPOCH=TINY["steps_per_epoch"], LEARNING_STARTS=TINY_ALGO["learning_starts"],
+             BATCH_SIZE=TINY_ALGO["batch_size"], REPLAY_SIZE=TINY_ALGO["replay_size"],
+             LAYER_NORM=TINY_ALGO["layer_norm"], MIRROR=TINY_ALGO["mirror"], EVAL_ENVS=TINY["eval_envs"],
+             EVAL_EPISODE_STEPS=TINY["eval_episode_steps"][0], EPISODES=2)
 
 
 def _parameters_cell(nb) -> int:

@@ -20,13 +20,14 @@ from l2r_jax.policy import load_policy, save_policy
 
 ROOT = Path(__file__).resolve().parent.parent
 
-# A tiny run: 4 envs, 10 steps per epoch, 400 env steps, checkpoints every 40, 20-step evaluations;
-# the report's preset with layer norm and mirrored batches, so that both options run in the real loop.
-TINY = dict(num_envs=4, total_steps=400, steps_per_epoch=10, checkpoint_every=40, eval_every=200, eval_envs=2,
+# A tiny run: 8 envs (conftest's batch), 5 steps per epoch (40 env steps), 400 env steps, checkpoints
+# every 40, 20-step evaluations; the report's preset with layer norm and mirrored batches, so that both
+# options run in the real loop. test_notebook trains at these settings: its programs come from the cache.
+TINY = dict(num_envs=8, total_steps=400, steps_per_epoch=5, checkpoint_every=40, eval_every=200, eval_envs=2,
             eval_episode_steps=(20,), progress=False)
 TINY_ALGO = dict(learning_starts=16, batch_size=16, replay_size=1000, layer_norm=True, mirror=True)
 TINY_CLI = ["algo=ddpg_report", "algo.learning_starts=16", "algo.batch_size=16", "algo.replay_size=1000",
-            "algo.layer_norm=true", "algo.mirror=true", "num_envs=4", "steps_per_epoch=10", "checkpoint_every=40",
+            "algo.layer_norm=true", "algo.mirror=true", "num_envs=8", "steps_per_epoch=5", "checkpoint_every=40",
             "eval_every=200", "eval_envs=2", "eval_episode_steps=[20]", "progress=false"]
 
 
@@ -187,8 +188,8 @@ def test_exported_policy_runs_in_numpy_like_the_actor(tiny_run):
     env = training._env(cfg, auto_reset=True)
     agent = ddpg.DDPG(cfg.algo, env.observation_size, env.action_size)
     with ocp.CheckpointManager((tiny_run / "checkpoints").absolute()) as manager:
-        template = jax.eval_shape(lambda: {"state": offpolicy.init(cfg.algo, env, agent, 4, jax.random.PRNGKey(0)),
-                                           "wall_s": jnp.zeros(())})
+        template = jax.eval_shape(lambda: {"state": offpolicy.init(cfg.algo, env, agent, cfg.num_envs,
+                                                                   jax.random.PRNGKey(0)), "wall_s": jnp.zeros(())})
         restored = training._unpack(manager.restore(400, args=ocp.args.StandardRestore(training._pack(template))),
                                     template)
     obs = np.random.default_rng(0).normal(size=(6, 57)).astype(np.float32)
@@ -269,9 +270,9 @@ def test_an_existing_run_dir_is_never_overwritten(tiny_run):
 
 
 def test_resume_refuses_changed_settings_and_names_both_values(tiny_run):
-    cfg = tiny_config(None, resume=str(tiny_run), num_envs=8, env=training.EnvSettings(obs="raw41"))
+    cfg = tiny_config(None, resume=str(tiny_run), num_envs=4, env=training.EnvSettings(obs="raw41"))
     with pytest.raises(training.RunDirError, match=r"env, num_envs differ .*env.obs: 'transformed57' in the run, "
-                                                   r"'raw41' given; num_envs: 4 in the run, 8 given"):
+                                                   r"'raw41' given; num_envs: 8 in the run, 4 given"):
         training.train(cfg)
 
 
@@ -343,8 +344,8 @@ def test_the_networks_are_traced_at_network_precision(tmp_path, monkeypatch, pre
 
 
 def test_resume_after_a_kill_gives_the_same_run(tiny_run, tmp_path, cache_env):
-    """Kill train.py (SIGKILL) after its checkpoint at 80 steps, resume: the metrics and the
-    policy equal those of the run that was never interrupted, bit for bit."""
+    """Kill train.py (SIGKILL) after its checkpoint at 80 steps, resume with ``train.py resume=DIR``:
+    the metrics and the policy equal those of the run that was never interrupted, bit for bit."""
     run_dir = tmp_path / "killed"
     proc = subprocess.Popen([sys.executable, "train.py", *TINY_CLI, "total_steps=400", f"run_dir={run_dir}"],
                             cwd=ROOT, env=cache_env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
@@ -357,7 +358,9 @@ def test_resume_after_a_kill_gives_the_same_run(tiny_run, tmp_path, cache_env):
     proc.wait()
     assert not (run_dir / "policy.npz").exists()  # it died mid-run
 
-    training.train(tiny_config(None, resume=str(run_dir)))
+    out = subprocess.run([sys.executable, "train.py", f"resume={run_dir}"], cwd=ROOT, env=cache_env,
+                         capture_output=True, text=True, timeout=600)
+    assert out.returncode == 0, out.stderr[-2000:]
     killed, resumed = system_records(run_dir)  # a line per start, at the env step it starts from
     assert killed["env_steps"] == 0 and resumed["env_steps"] >= 80 and resumed["env_steps"] % 40 == 0
     strip = lambda rows: [{k: v for k, v in r.items() if k not in ("wall_s", "perf/env_steps_per_s")} for r in rows]
