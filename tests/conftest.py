@@ -38,8 +38,9 @@ class Compiled:
 
 @pytest.fixture(scope="session", autouse=True)
 def compile_cache(tmp_path_factory):
-    """A persistent XLA cache for the whole session, shared with the subprocesses and notebook
-    kernels run with ``cache_env``, so that a program compiles once (unless it holds host callbacks)."""
+    """A persistent XLA cache for the whole session (one per pytest-xdist worker), shared with the
+    subprocesses and notebook kernels run with ``cache_env``, so that a program compiles once per
+    worker (unless it holds host callbacks)."""
     path = tmp_path_factory.mktemp("xla_cache")
     jax.config.update("jax_compilation_cache_dir", str(path))
     jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)

@@ -26,9 +26,19 @@ ROOT = Path(__file__).resolve().parent.parent
 TINY = dict(num_envs=8, total_steps=400, steps_per_epoch=5, checkpoint_every=40, eval_every=200, eval_envs=2,
             eval_episode_steps=(20,), progress=False)
 TINY_ALGO = dict(learning_starts=16, batch_size=16, replay_size=1000, layer_norm=True, mirror=True)
-TINY_CLI = ["algo=ddpg_report", "algo.learning_starts=16", "algo.batch_size=16", "algo.replay_size=1000",
-            "algo.layer_norm=true", "algo.mirror=true", "num_envs=8", "steps_per_epoch=5", "checkpoint_every=40",
-            "eval_every=200", "eval_envs=2", "eval_episode_steps=[20]", "progress=false"]
+
+
+def cli_value(value) -> str:
+    """A Python value as train.py takes it: ``True`` -> ``true``, ``(20,)`` -> ``[20]``."""
+    if isinstance(value, bool):
+        return str(value).lower()
+    if isinstance(value, tuple):
+        return "[" + ",".join(map(str, value)) + "]"
+    return str(value)
+
+
+TINY_CLI = ["algo=ddpg_report", *(f"algo.{k}={cli_value(v)}" for k, v in TINY_ALGO.items()),
+            *(f"{k}={cli_value(v)}" for k, v in TINY.items())]
 
 
 def tiny_config(run_dir, **overrides):
@@ -347,7 +357,7 @@ def test_resume_after_a_kill_gives_the_same_run(tiny_run, tmp_path, cache_env):
     """Kill train.py (SIGKILL) after its checkpoint at 80 steps, resume with ``train.py resume=DIR``:
     the metrics and the policy equal those of the run that was never interrupted, bit for bit."""
     run_dir = tmp_path / "killed"
-    proc = subprocess.Popen([sys.executable, "train.py", *TINY_CLI, "total_steps=400", f"run_dir={run_dir}"],
+    proc = subprocess.Popen([sys.executable, "train.py", *TINY_CLI, f"run_dir={run_dir}"],
                             cwd=ROOT, env=cache_env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
     deadline = time.time() + 600
     while not (run_dir / "checkpoints" / "80").is_dir():
@@ -373,6 +383,11 @@ def test_resume_after_a_kill_gives_the_same_run(tiny_run, tmp_path, cache_env):
 
 
 # -- train.py --------------------------------------------------------------------------------------
+
+def test_the_tiny_run_s_command_line_composes_to_its_config():
+    as_json = lambda cfg: json.loads(json.dumps(dataclasses.asdict(cfg)))  # tuples and lists alike
+    assert as_json(import_train_py().compose(TINY_CLI)) == as_json(tiny_config(None))
+
 
 @pytest.mark.parametrize("args, message", [
     (["foo=1"], "Key 'foo' not in"),
