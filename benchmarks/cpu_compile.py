@@ -39,7 +39,12 @@ def main():
     p.add_argument("--rounds", type=int, default=2)
     p.add_argument("--json", help="write the rows here")
     args = p.parse_args()
+    from l2r_jax.compat import jaxlib_version
     from l2r_jax.system import cpu_model
+
+    if jaxlib_version() >= (0, 11):
+        sys.exit(f"cpu_compile.py: jaxlib {'.'.join(map(str, jaxlib_version()))} has no "
+                 "--xla_cpu_use_fusion_emitters flag (XLA aborts on it); this compares its settings below jaxlib 0.11")
 
     print(f"{cpu_model()}, {os.cpu_count()} CPUs; a scan of {args.steps} control steps\n")
     print("| setting | round | num_envs | compile (s) | control steps/s |")

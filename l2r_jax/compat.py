@@ -10,7 +10,9 @@ its CPU backend; a flag the user's ``XLA_FLAGS`` already names is left as the us
 - slow compiles (jaxlib 0.10.2): with XLA:CPU's fusion emitters, its default, off, the env's
   batched step compiles in 21 to 28 % less time, into code as fast within 6 %
   (``benchmarks/cpu_compile.py``).
-  Compiling is most of a CPU test run and of a short CPU training run.
+  Compiling is most of a CPU test run and of a short CPU training run. jaxlib 0.11 (0.11.2 seen)
+  knows no such flag, and XLA aborts a process whose ``XLA_FLAGS`` hold a flag it does not know
+  ("Unknown flag in XLA_FLAGS"), on a GPU machine too: the flag is set below jaxlib 0.11 only.
 
 brax 0.14.2 on jax >= 0.10: brax's PPO calls ``jax.device_put_replicated``, which jax 0.10
 removed; ``install_jax_shims_for_brax`` (called by ``l2r_jax.ppo``) puts a faithful one back.
@@ -22,7 +24,21 @@ import os
 import sys
 import warnings
 
-XLA_CPU_FLAGS = ("--xla_cpu_enable_concurrency_optimized_scheduler=false", "--xla_cpu_use_fusion_emitters=false")
+def jaxlib_version() -> tuple[int, int]:
+    """The installed jaxlib's (major, minor), from its package metadata (without importing it)."""
+    from importlib.metadata import version
+
+    major, minor = version("jaxlib").split(".")[:2]
+    return int(major), int(minor)
+
+
+def xla_cpu_flags(jaxlib: tuple[int, int]) -> tuple[str, ...]:
+    """The work-around flags for a jaxlib (major, minor): only flags that it knows."""
+    fusion = ("--xla_cpu_use_fusion_emitters=false",) if jaxlib < (0, 11) else ()
+    return ("--xla_cpu_enable_concurrency_optimized_scheduler=false", *fusion)
+
+
+XLA_CPU_FLAGS = xla_cpu_flags(jaxlib_version())
 
 
 def _flag_name(flag: str) -> str:

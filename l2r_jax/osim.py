@@ -230,7 +230,8 @@ def _body(el: ET.Element) -> Body:
     off_diag = [float(el.findtext(f"inertia_{a}", "0")) for a in ("xy", "xz", "yz")]
     if any(off_diag):
         raise ValueError(f"body {name}: products of inertia are not supported")
-    joints = [j for j in el.find("Joint") or []] if el.find("Joint") is not None else []
+    holder = el.find("Joint")  # OpenSim 3's <Joint> holds the body's one joint, or nothing
+    joints = [] if holder is None else list(holder)
     if not joints:
         return Body(name, None, float(el.findtext("mass")), _vec(el.findtext("mass_center")),
                     inertia, "", "", np.zeros(3), (), None)

@@ -7,7 +7,7 @@ from pathlib import Path
 
 import pytest
 
-from l2r_jax.compat import XLA_CPU_FLAGS
+from l2r_jax.compat import XLA_CPU_FLAGS, xla_cpu_flags
 
 ROOT = Path(__file__).parent.parent
 
@@ -28,11 +28,22 @@ def test_importing_l2r_jax_sets_the_xla_cpu_flags():
 
 def test_a_flag_the_user_set_is_left_as_set():
     code = "import os, l2r_jax; print(os.environ['XLA_FLAGS'])"
-    env = {**os.environ, "XLA_FLAGS": "--xla_cpu_use_fusion_emitters=true"}
+    mine, *others = XLA_CPU_FLAGS
+    users = mine.replace("=false", "=true")
+    env = {**os.environ, "XLA_FLAGS": users}
     out = subprocess.run([sys.executable, "-c", code], env=env, cwd=ROOT, capture_output=True, text=True, check=True)
     flags = out.stdout.split()
-    assert "--xla_cpu_use_fusion_emitters=true" in flags and "--xla_cpu_use_fusion_emitters=false" not in flags
-    assert "--xla_cpu_enable_concurrency_optimized_scheduler=false" in flags
+    assert users in flags and mine not in flags and all(f in flags for f in others)
+
+
+def test_only_flags_the_installed_jaxlib_knows():
+    """jaxlib 0.11 dropped the fusion-emitter flag; XLA aborts on a flag it does not know."""
+    assert "--xla_cpu_use_fusion_emitters=false" in xla_cpu_flags((0, 10))
+    assert not any("fusion_emitters" in f for f in xla_cpu_flags((0, 11)))
+    env = {k: v for k, v in os.environ.items() if k != "XLA_FLAGS"}
+    out = subprocess.run([sys.executable, "-c", "import l2r_jax, jax; print(jax.devices()[0].platform)"],
+                         env={**env, "JAX_PLATFORMS": "cpu"}, cwd=ROOT, capture_output=True, text=True)
+    assert out.returncode == 0 and out.stdout.split()[-1] == "cpu", out.stderr[-2000:]
 
 
 def test_batched_scan_of_512_envs_finishes_on_cpu():
