@@ -90,14 +90,14 @@ def with_run_settings(overrides: list[str]) -> list[str]:
 
 
 def _override_value(value) -> str:
-    """A config.json value in Hydra's override grammar."""
+    """A config value (as in config.json, or a dataclass field's tuple) in Hydra's override grammar."""
     if value is None:
         return "null"
     if isinstance(value, bool):
         return str(value).lower()
     if isinstance(value, (int, float)):
         return repr(value)
-    if isinstance(value, list):
+    if isinstance(value, (list, tuple)):
         return "[" + ",".join(_override_value(v) for v in value) + "]"
     return "'" + str(value).replace("\\", "\\\\").replace("'", "\\'") + "'"
 

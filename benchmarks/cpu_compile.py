@@ -42,8 +42,9 @@ def main():
     from l2r_jax.compat import jaxlib_version
     from l2r_jax.system import cpu_model
 
-    if jaxlib_version() >= (0, 11):
-        sys.exit(f"cpu_compile.py: jaxlib {'.'.join(map(str, jaxlib_version()))} has no "
+    jaxlib = jaxlib_version()
+    if jaxlib >= (0, 11):
+        sys.exit(f"cpu_compile.py: jaxlib {'.'.join(map(str, jaxlib))} has no "
                  "--xla_cpu_use_fusion_emitters flag (XLA aborts on it); this compares its settings below jaxlib 0.11")
 
     print(f"{cpu_model()}, {os.cpu_count()} CPUs; a scan of {args.steps} control steps\n")

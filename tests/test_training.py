@@ -28,18 +28,6 @@ TINY = dict(num_envs=8, total_steps=400, steps_per_epoch=5, checkpoint_every=40,
 TINY_ALGO = dict(learning_starts=16, batch_size=16, replay_size=1000, layer_norm=True, mirror=True)
 
 
-def cli_value(value) -> str:
-    """A Python value as train.py takes it: ``True`` -> ``true``, ``(20,)`` -> ``[20]``."""
-    if isinstance(value, bool):
-        return str(value).lower()
-    if isinstance(value, tuple):
-        return "[" + ",".join(map(str, value)) + "]"
-    return str(value)
-
-
-TINY_CLI = ["algo=ddpg_report", *(f"algo.{k}={cli_value(v)}" for k, v in TINY_ALGO.items()),
-            *(f"{k}={cli_value(v)}" for k, v in TINY.items())]
-
 
 def tiny_config(run_dir, **overrides):
     algo = dataclasses.replace(ddpg.PRESETS["ddpg_report"], **TINY_ALGO)
@@ -54,6 +42,11 @@ def import_train_py():
     finally:
         sys.path.remove(str(ROOT))
     return train
+
+
+_value = import_train_py()._override_value  # train.py's own: True -> true, (20,) -> [20]
+TINY_CLI = ["algo=ddpg_report", *(f"algo.{k}={_value(v)}" for k, v in TINY_ALGO.items()),
+            *(f"{k}={_value(v)}" for k, v in TINY.items())]
 
 
 # -- replay buffer and normalizer --------------------------------------------------------------
