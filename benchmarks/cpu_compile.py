@@ -39,12 +39,11 @@ def main():
     p.add_argument("--rounds", type=int, default=2)
     p.add_argument("--json", help="write the rows here")
     args = p.parse_args()
-    from l2r_jax.compat import jaxlib_version
+    from l2r_jax.compat import XLA_CPU_FLAGS, jaxlib_version
     from l2r_jax.system import cpu_model
 
-    jaxlib = jaxlib_version()
-    if jaxlib >= (0, 11):
-        sys.exit(f"cpu_compile.py: jaxlib {'.'.join(map(str, jaxlib))} has no "
+    if SETTINGS["fusion emitters off (l2r_jax's)"] not in XLA_CPU_FLAGS:  # compat sets it where jaxlib knows it
+        sys.exit(f"cpu_compile.py: jaxlib {'.'.join(map(str, jaxlib_version()))} has no "
                  "--xla_cpu_use_fusion_emitters flag (XLA aborts on it); this compares its settings below jaxlib 0.11")
 
     print(f"{cpu_model()}, {os.cpu_count()} CPUs; a scan of {args.steps} control steps\n")

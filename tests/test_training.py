@@ -28,7 +28,6 @@ TINY = dict(num_envs=8, total_steps=400, steps_per_epoch=5, checkpoint_every=40,
 TINY_ALGO = dict(learning_starts=16, batch_size=16, replay_size=1000, layer_norm=True, mirror=True)
 
 
-
 def tiny_config(run_dir, **overrides):
     algo = dataclasses.replace(ddpg.PRESETS["ddpg_report"], **TINY_ALGO)
     return training.TrainConfig(algo=algo, run_dir=None if run_dir is None else str(run_dir), **{**TINY, **overrides})
