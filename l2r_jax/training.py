@@ -470,6 +470,7 @@ def _train_offpolicy(cfg: TrainConfig, run_dir: Path):
                         "wall_s": jnp.zeros(())}
     manager, resume_step = _checkpoints(cfg, run_dir)
     ckpt = _restore(manager, resume_step, init) if resume_step is not None else (init() if mesh else jax.jit(init)())
+    _check_time_left(cfg, float(ckpt["wall_s"]))
     state = ckpt["state"]
     if mesh is None:  # a fresh run's state committed to the device as a restored one is: one executable for both
         state = jax.device_put(state, jax.devices()[0])
@@ -500,6 +501,15 @@ def _train_offpolicy(cfg: TrainConfig, run_dir: Path):
         export(run_dir / "policy.npz", _export_info(run_dir, run.steps))
 
 
+def _check_time_left(cfg: TrainConfig, wall_s: float):
+    """Refuse a resume that ``max_minutes`` leaves no time: it counts the run's whole training wall
+    time, resumes included (``wall_s``, s, from the checkpoint), so the run would stop after one epoch."""
+    if cfg.resume is not None and cfg.max_minutes is not None and wall_s >= 60 * cfg.max_minutes:
+        raise RunDirError(f"resume={cfg.resume}: the run has trained {wall_s / 60:.1f} minutes, and max_minutes="
+                          f"{cfg.max_minutes:g} counts its whole training time, resumes included; pass a larger "
+                          f"max_minutes (or max_minutes=null) to train on")
+
+
 def _train_ppo(cfg: TrainConfig, run_dir: Path):
     """PPO through brax (``l2r_jax.ppo.train_ppo``): brax's epochs end where evaluation or a
     checkpoint is due (whole updates of ``algo.steps_per_update`` env steps).
@@ -519,6 +529,7 @@ def _train_ppo(cfg: TrainConfig, run_dir: Path):
     if resume_step is not None:
         ckpt = _restore(manager, resume_step, init)
         start, params, wall0 = resume_step, ckpt["params"], float(ckpt["wall_s"])
+        _check_time_left(cfg, wall0)
     log = RunLog(run_dir, ["perf/env_steps_per_s", "train/distance_m", "train/steps", "train/episode_reward",
                            *(f"train/{k}" for k in ppo.LOSSES), *eval_metric_names(cfg.eval_episode_steps)],
                  resume_step)

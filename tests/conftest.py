@@ -80,6 +80,11 @@ def osim_path():
     return path
 
 
+def run_files(run_dir):
+    """Every file under a run directory, by relative path, with its bytes."""
+    return {p.relative_to(run_dir): p.read_bytes() for p in run_dir.rglob("*") if p.is_file()}
+
+
 def zeros_action(n=NUM_ENVS):
     return jnp.zeros((n, 18))
 

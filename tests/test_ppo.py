@@ -19,6 +19,8 @@ import l2r_jax
 from l2r_jax import ppo, training
 from l2r_jax.policy import load_policy
 
+from conftest import run_files
+
 TINY = dataclasses.replace(ppo.PRESETS["ppo_report"], unroll_length=5, batch_size=4, num_minibatches=2,
                            num_updates_per_batch=1)
 NUM_ENVS = 4
@@ -116,6 +118,17 @@ def test_resume_warm_starts_from_the_last_checkpoint_and_continues_the_log(runs)
     start = checkpointed_params(run_dir, end)
     assert finite(start) and jax.tree.structure(seen["restore_params"]) == jax.tree.structure(start)
     jax.tree.map(np.testing.assert_array_equal, seen["restore_params"], start)
+
+
+def test_resume_refuses_a_time_limit_the_run_has_used_up(runs):
+    """As for DDPG (test_training): ``max_minutes`` counts the run's training time before the resume too."""
+    run_dir = runs[0]
+    before = run_files(run_dir)
+    cfg = dataclasses.replace(driver_config(run_dir), resume=str(run_dir), run_dir=None, total_steps=800,
+                              max_minutes=1e-6)
+    with pytest.raises(training.RunDirError, match="max_minutes=1e-06 counts its whole training time"):
+        training.train(cfg)
+    assert run_files(run_dir) == before
 
 
 def test_exported_policy_acts_as_brax_deterministic_policy_mapped_to_0_1(runs):

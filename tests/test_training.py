@@ -18,6 +18,8 @@ from l2r_jax import ddpg, normalizer, offpolicy, replay, system, training
 from l2r_jax.compat import XLA_CPU_FLAGS
 from l2r_jax.policy import load_policy, save_policy
 
+from conftest import run_files
+
 ROOT = Path(__file__).resolve().parent.parent
 
 # A tiny run: 8 envs (conftest's batch), 5 steps per epoch (40 env steps), 400 env steps, checkpoints
@@ -276,6 +278,17 @@ def test_resume_refuses_changed_settings_and_names_both_values(tiny_run):
     with pytest.raises(training.RunDirError, match=r"env, num_envs differ .*env.obs: 'transformed57' in the run, "
                                                    r"'raw41' given; num_envs: 8 in the run, 4 given"):
         training.train(cfg)
+
+
+def test_resume_refuses_a_time_limit_the_run_has_used_up(tiny_run):
+    """``max_minutes`` counts the run's whole training time, resumes included: a resume with none
+    left would stop after one epoch, so it is refused, and nothing in the run changes."""
+    before = run_files(tiny_run)
+    cfg = tiny_config(None, resume=str(tiny_run), total_steps=800, max_minutes=1e-6)
+    with pytest.raises(training.RunDirError, match=r"has trained \d+\.\d minutes, and max_minutes=1e-06 counts its "
+                                                   r"whole training time, resumes included; pass a larger"):
+        training.train(cfg)
+    assert run_files(tiny_run) == before
 
 
 def test_resume_on_the_command_line_continues_with_the_run_s_own_settings(tmp_path):
