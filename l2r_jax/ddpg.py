@@ -8,6 +8,11 @@ the concatenated observation and action. One update on a batch (s, a, r, discoun
     actor loss   = -mean(Q(s, mu(s)))
     targets      <- (1 - tau) targets + tau online            (Polyak, every update)
 
+With ``twin_critics`` (clipped double-Q, Fujimoto et al. 2018, the "TD3" fix of DDPG's value
+overestimation) there are two critics Q_1, Q_2 (params stacked on a leading axis), each
+regressed on the same y = r + discount * min_i Q_target_i(s', mu_target(s')); the critic loss is
+the sum of their mean squared errors and the actor ascends Q_1.
+
 Presets: ``PRESETS["ddpg_report"]`` is the report's (actor [32, 32, 32], critic [64, 64, 64],
 gamma 0.995, replay 100k, batch 100, lr 1e-3, OU theta 0.15 / mu 0 / sigma 0.2);
 ``PRESETS["ddpg"]`` is tuned for thousands of envs (README, Training).
@@ -36,6 +41,7 @@ class DDPGConfig(OffPolicyConfig):
     critic_lr: float = 1e-3
     tau: float = 1e-3  # Polyak rate of the target networks per update
     layer_norm: bool = False  # layer normalization in actor and critic (Reason8, 2017)
+    twin_critics: bool = False  # clipped double-Q: two critics, targets from the smaller (TD3)
 
     def __post_init__(self):
         super().__post_init__()
@@ -79,7 +85,10 @@ class DDPG:
         key_actor, key_critic = jax.random.split(key)
         obs, action = jnp.zeros((1, self.obs_size)), jnp.zeros((1, self.action_size))
         actor = self.actor.init(key_actor, obs)
-        critic = self.critic.init(key_critic, obs, action)
+        if self.cfg.twin_critics:
+            critic = jax.vmap(self.critic.init, in_axes=(0, None, None))(jax.random.split(key_critic), obs, action)
+        else:
+            critic = self.critic.init(key_critic, obs, action)
         return DDPGState(actor, critic, actor, critic, self.actor_optimizer.init(actor),
                          self.critic_optimizer.init(critic))
 
@@ -89,14 +98,22 @@ class DDPG:
     def policy_params(self, state: DDPGState) -> dict:
         return state.actor
 
+    def q_values(self, critic, obs, action) -> jax.Array:
+        """[num_critics, batch] Q(obs, action): one row, or two with ``twin_critics``."""
+        if self.cfg.twin_critics:
+            return jax.vmap(self.critic.apply, in_axes=(0, None, None))(critic, obs, action)
+        return self.critic.apply(critic, obs, action)[None]
+
     def critic_loss(self, critic, state: DDPGState, batch: Transition):
-        next_q = self.critic.apply(state.target_critic, batch.next_obs, self.actor.apply(state.target_actor, batch.next_obs))
+        next_action = self.actor.apply(state.target_actor, batch.next_obs)
+        next_q = jnp.min(self.q_values(state.target_critic, batch.next_obs, next_action), axis=0)
         target = jax.lax.stop_gradient(batch.reward + batch.discount * next_q)
-        q = self.critic.apply(critic, batch.obs, batch.action)
-        return jnp.mean((q - target) ** 2), q
+        q = self.q_values(critic, batch.obs, batch.action)
+        return jnp.sum(jnp.mean((q - target) ** 2, axis=-1)), q[0]
 
     def actor_loss(self, actor, critic, obs):
-        return -jnp.mean(self.critic.apply(critic, obs, self.actor.apply(actor, obs)))
+        first = jax.tree.map(lambda x: x[0], critic) if self.cfg.twin_critics else critic
+        return -jnp.mean(self.critic.apply(first, obs, self.actor.apply(actor, obs)))
 
     def update(self, state: DDPGState, batch: Transition, key: jax.Array):
         del key  # DDPG's update is deterministic

@@ -108,6 +108,28 @@ def test_critic_loss_is_the_mean_squared_bellman_error(small_ddpg):
     np.testing.assert_allclose(loss, expected, rtol=1e-5)
 
 
+def test_twin_critics_both_regress_on_the_smaller_target_value():
+    """Clipped double-Q: y = r + discount * min(Q_target_1, Q_target_2); loss = MSE_1 + MSE_2; actor ascends Q_1."""
+    agent = ddpg.DDPG(dataclasses.replace(ddpg.PRESETS["ddpg_report"], twin_critics=True), obs_size=3, action_size=2)
+    state = agent.init(jax.random.PRNGKey(0))
+    k = jax.random.split(jax.random.PRNGKey(1), 3)
+    batch = replay.Transition(obs=jax.random.normal(k[0], (5, 3)), action=jax.random.uniform(k[1], (5, 2)),
+                              reward=jnp.arange(5.0), discount=jnp.array([0.99, 0.99, 0.0, 0.99, 0.5]),
+                              next_obs=jax.random.normal(k[2], (5, 3)))
+    critic_i = lambda params, i: jax.tree.map(lambda x: x[i], params)
+    next_action = agent.actor.apply(state.target_actor, batch.next_obs)
+    next_q = [np.asarray(agent.critic.apply(critic_i(state.target_critic, i), batch.next_obs, next_action))
+              for i in (0, 1)]
+    assert np.abs(next_q[0] - next_q[1]).min() > 1e-4  # two differently initialized critics
+    target = np.arange(5.0) + np.asarray(batch.discount) * np.minimum(*next_q)
+    q = [np.asarray(agent.critic.apply(critic_i(state.critic, i), batch.obs, batch.action)) for i in (0, 1)]
+    loss, q_first = agent.critic_loss(state.critic, state, batch)
+    np.testing.assert_allclose(loss, np.mean((q[0] - target) ** 2) + np.mean((q[1] - target) ** 2), rtol=1e-5)
+    np.testing.assert_allclose(q_first, q[0], rtol=1e-6)
+    actor_q1 = agent.critic.apply(critic_i(state.critic, 0), batch.obs, agent.actor.apply(state.actor, batch.obs))
+    np.testing.assert_allclose(agent.actor_loss(state.actor, state.critic, batch.obs), -np.mean(actor_q1), rtol=1e-6)
+
+
 def test_targets_move_by_tau_towards_the_online_networks(small_ddpg):
     agent, state = small_ddpg
     batch = replay.Transition(obs=jnp.ones((4, 3)), action=jnp.full((4, 2), 0.5), reward=jnp.ones(4),
@@ -130,6 +152,19 @@ def test_ddpg_learns_the_best_action_of_a_bandit(bandit):
     action = agent.policy(agent.policy_params(state.agent), jnp.ones((1, 3)))
     np.testing.assert_allclose(action, 0.7, atol=0.05)
     assert metrics["episodes"] == 16 * 100
+
+
+def test_the_loop_trains_two_critics_with_twin_critics(bandit):
+    cfg = dataclasses.replace(ddpg.PRESETS["ddpg_report"], learning_starts=8, batch_size=8, twin_critics=True)
+    env, agent = bandit, ddpg.DDPG(cfg, 3, 2)
+    kernel = lambda s: np.asarray(s.agent.critic["params"]["mlp"]["dense_0"]["kernel"])
+    state = offpolicy.init(cfg, env, agent, 4, jax.random.PRNGKey(0))
+    start = kernel(state)  # the epoch donates its input state
+    state, metrics = offpolicy.make_epoch(cfg, env, agent, "raw41", 10)(state)
+    assert kernel(state).shape == (2, 5, 64)  # [critic, obs + action, hidden]
+    assert not np.allclose(kernel(state)[0], kernel(state)[1])
+    assert np.all(np.abs(kernel(state) - start).reshape(2, -1).max(axis=1) > 0)  # both updated
+    assert np.isfinite(float(metrics["train/critic_loss"])) and np.isfinite(float(metrics["train/q"]))
 
 
 def test_parameter_noise_perturbs_the_acting_policy_and_adapts_its_std(bandit):
