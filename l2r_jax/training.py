@@ -450,7 +450,7 @@ def train(cfg: TrainConfig) -> Path:
 
 def _train_offpolicy(cfg: TrainConfig, run_dir: Path):
     """DDPG or NAF: ``steps_per_epoch`` batched env steps per jitted call; exact resume."""
-    env, eval_env = _env(cfg, auto_reset=True), _env(cfg, auto_reset=False)
+    env, eval_env = offpolicy.training_env(cfg.algo, _env(cfg, auto_reset=True)), _env(cfg, auto_reset=False)
     mesh = parallel.make_mesh(cfg.devices())
     agent = ALGORITHMS[algorithm_name(cfg.algo)][1](cfg.algo, env.observation_size, env.action_size,
                                                    axis_name=None if mesh is None else parallel.AXIS)

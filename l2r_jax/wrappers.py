@@ -97,9 +97,9 @@ class FrameSkip(Wrapper):
 class SurvivalShaping(Wrapper):
     """``reward`` plus ``alive_bonus`` (m) for every step that does not end in a fall or in
     non-finite physics (a step-limit end counts as survived) and minus ``fall_penalty`` (m) for
-    a step that does; the sum is kept as the metric ``reward/shaping``. Training only (PPO's
-    ``algo.alive_bonus``, ``algo.fall_penalty``): evaluation and the graded score use
-    ``reward/progress``, which it leaves alone."""
+    a step that does; the sum is kept as the metric ``reward/shaping``. Training only
+    (``algo.alive_bonus``, ``algo.fall_penalty`` of PPO, DDPG and NAF): evaluation and the graded
+    score use ``reward/progress``, which it leaves alone."""
 
     def __init__(self, env: Env, alive_bonus: float = 0.0, fall_penalty: float = 0.0):
         super().__init__(env)

@@ -17,8 +17,9 @@ import pytest
 from l2r_jax import ddpg, normalizer, offpolicy, replay, system, training
 from l2r_jax.compat import XLA_CPU_FLAGS
 from l2r_jax.policy import load_policy, save_policy
+from l2r_jax.wrappers import SurvivalShaping
 
-from conftest import run_files
+from conftest import Bandit, run_files
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -165,6 +166,44 @@ def test_the_loop_trains_two_critics_with_twin_critics(bandit):
     assert not np.allclose(kernel(state)[0], kernel(state)[1])
     assert np.all(np.abs(kernel(state) - start).reshape(2, -1).max(axis=1) > 0)  # both updated
     assert np.isfinite(float(metrics["train/critic_loss"])) and np.isfinite(float(metrics["train/q"]))
+
+
+class SurvivingBandit(Bandit):
+    """The bandit whose one-step episodes end at the step limit (truncation), not in a fall."""
+
+    def step(self, state, action):
+        nxt = super().step(state, action)
+        return nxt.replace(info={**nxt.info, "truncation": jnp.ones(())})
+
+
+@pytest.mark.parametrize("env, shaping", [(SurvivingBandit(), 0.02), (Bandit(), -0.5)], ids=["survived", "fell"])
+def test_the_loop_learns_from_the_shaped_reward_and_logs_the_graded_distance(env, shaping):
+    """``algo.alive_bonus`` (0.02 m per step survived) and ``algo.fall_penalty`` (0.5 m per fall)
+    enter the replay buffer's rewards, scaled; the training episodes' distance stays the graded one."""
+    cfg = dataclasses.replace(ddpg.PRESETS["ddpg_report"], learning_starts=10 ** 6, reward_scale=10.0,
+                              alive_bonus=0.02, fall_penalty=0.5)
+    env, agent = offpolicy.training_env(cfg, env), ddpg.DDPG(cfg, 3, 2)
+    state = offpolicy.init(cfg, env, agent, 4, jax.random.PRNGKey(0))
+    state, metrics = offpolicy.make_epoch(cfg, env, agent, "raw41", 5)(state)
+    buffer = state.buffer.data
+    graded = -np.sum((np.asarray(buffer.action[:20]) - 0.7) ** 2, axis=1)  # the bandit's reward (m)
+    np.testing.assert_allclose(buffer.reward[:20], 10.0 * (graded + shaping), rtol=1e-5, atol=1e-6)
+    np.testing.assert_allclose(metrics["episode_distance_sum"], graded.sum(), rtol=1e-5)
+
+
+def test_the_driver_trains_ddpg_on_the_shaped_env(tmp_path, monkeypatch):
+    """``train.py algo.alive_bonus=...``: the loop steps ``SurvivalShaping`` over the run's env."""
+    seen = {}
+
+    def make_epoch(cfg, env, *args, **kwargs):
+        seen["env"] = env
+        raise RuntimeError("stop before compiling")
+
+    monkeypatch.setattr(offpolicy, "make_epoch", make_epoch)
+    cfg = tiny_config(tmp_path / "run")
+    with pytest.raises(RuntimeError, match="stop before compiling"):
+        training.train(dataclasses.replace(cfg, algo=dataclasses.replace(cfg.algo, alive_bonus=0.02)))
+    assert isinstance(seen["env"], SurvivalShaping) and seen["env"].alive_bonus == 0.02
 
 
 def test_parameter_noise_perturbs_the_acting_policy_and_adapts_its_std(bandit):
