@@ -28,7 +28,6 @@ from flax import struct
 from l2r_jax import normalizer as norm_lib
 from l2r_jax import parallel, replay
 from l2r_jax.transform import mirror_action, mirror_observation
-from l2r_jax.wrappers import SurvivalShaping
 
 
 @dataclasses.dataclass(frozen=True)
@@ -42,7 +41,7 @@ class OffPolicyConfig:
     learning_starts: int = 1_000  # transitions in the buffer before updates start
     reward_scale: float = 1.0  # rewards (m) are multiplied by this before learning
     # m added to the training reward for each env step not ended by a fall, and subtracted once at
-    # a fall (``training_env``, l2r_jax.wrappers.SurvivalShaping); 0, 0: the graded reward, as PPO's
+    # a fall (l2r_jax.wrappers.survival_shaped, on the training env only); 0, 0: the graded reward, as PPO's
     alive_bonus: float = 0.0
     fall_penalty: float = 0.0
     normalize_obs: bool = False  # running mean/std normalization of observations
@@ -101,12 +100,6 @@ def _perturb(params, key, std):
     out = [x if any("norm" in str(p) for p in path) else x + std * jax.random.normal(k, x.shape, x.dtype)
            for (path, x), k in zip(leaves, keys)]
     return jax.tree_util.tree_unflatten(tree, out)
-
-
-def training_env(cfg: OffPolicyConfig, env: Env) -> Env:
-    """``env`` as the loop learns from it: with ``cfg.alive_bonus`` or ``cfg.fall_penalty``, its
-    reward shaped by ``SurvivalShaping``; distances (``reward/progress``) stay the graded ones."""
-    return SurvivalShaping(env, cfg.alive_bonus, cfg.fall_penalty) if cfg.alive_bonus or cfg.fall_penalty else env
 
 
 def init(cfg: OffPolicyConfig, env: Env, agent: Agent, num_envs: int, key: jax.Array,

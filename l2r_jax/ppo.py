@@ -45,7 +45,7 @@ import numpy as np
 from brax.envs.base import Env, State, Wrapper
 
 from l2r_jax.compat import install_jax_shims_for_brax
-from l2r_jax.wrappers import SurvivalShaping
+from l2r_jax.wrappers import survival_shaped
 
 ACTIVATIONS = ("swish", "relu", "tanh")  # those l2r_jax.policy runs; brax's default is swish
 _STATS = ("episode_metrics", "episode_done")
@@ -370,8 +370,7 @@ def train_ppo(env: Env, eval_env: Env | None, cfg: PPOConfig, *, num_envs: int, 
         raise ValueError(f"num_envs={num_envs} and algo.batch_size={cfg.batch_size} must be multiples of the "
                          f"{devices} devices used (set max_devices)")
 
-    if cfg.alive_bonus or cfg.fall_penalty:
-        env = SurvivalShaping(env, cfg.alive_bonus, cfg.fall_penalty)
+    env = survival_shaped(env, cfg.alive_bonus, cfg.fall_penalty)
     frame_skip = _frame_skip(env)
     factory = network_factory(cfg)
     warmup = cfg.warmup_steps(num_envs, restoring=restore_params is not None)

@@ -41,7 +41,7 @@ from l2r_jax.evaluate import EPISODE_STEPS, eval_metric_names, make_evaluate
 from l2r_jax.system import append_system_record
 from l2r_jax.task import MATMUL_PRECISIONS, check_matmul_precision
 from l2r_jax.transform import OBS_LAYOUTS
-from l2r_jax.wrappers import make_env
+from l2r_jax.wrappers import make_env, survival_shaped
 
 
 def _leader() -> bool:
@@ -450,7 +450,8 @@ def train(cfg: TrainConfig) -> Path:
 
 def _train_offpolicy(cfg: TrainConfig, run_dir: Path):
     """DDPG or NAF: ``steps_per_epoch`` batched env steps per jitted call; exact resume."""
-    env, eval_env = offpolicy.training_env(cfg.algo, _env(cfg, auto_reset=True)), _env(cfg, auto_reset=False)
+    env = survival_shaped(_env(cfg, auto_reset=True), cfg.algo.alive_bonus, cfg.algo.fall_penalty)
+    eval_env = _env(cfg, auto_reset=False)
     mesh = parallel.make_mesh(cfg.devices())
     agent = ALGORITHMS[algorithm_name(cfg.algo)][1](cfg.algo, env.observation_size, env.action_size,
                                                    axis_name=None if mesh is None else parallel.AXIS)

@@ -117,6 +117,12 @@ class SurvivalShaping(Wrapper):
         return nxt.replace(reward=nxt.reward + shaping, metrics={**nxt.metrics, "reward/shaping": shaping})
 
 
+def survival_shaped(env: Env, alive_bonus: float = 0.0, fall_penalty: float = 0.0) -> Env:
+    """``env`` as training sees it: ``SurvivalShaping(env, alive_bonus, fall_penalty)``, or ``env``
+    itself when both are 0, so that unshaped runs keep their state (and checkpoints) as before."""
+    return SurvivalShaping(env, alive_bonus, fall_penalty) if alive_bonus or fall_penalty else env
+
+
 def make_env(obs: str = "raw41", frame_skip: int = 1, **env_config) -> Env:
     """``RunEnv(**env_config)`` with the ``obs`` layout (``OBS_LAYOUTS``), repeating each action
     ``frame_skip`` control steps; velocities of transformed57 span one control step."""

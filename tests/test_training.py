@@ -17,7 +17,7 @@ import pytest
 from l2r_jax import ddpg, normalizer, offpolicy, replay, system, training
 from l2r_jax.compat import XLA_CPU_FLAGS
 from l2r_jax.policy import load_policy, save_policy
-from l2r_jax.wrappers import SurvivalShaping
+from l2r_jax.wrappers import SurvivalShaping, survival_shaped
 
 from conftest import Bandit, run_files
 
@@ -182,7 +182,7 @@ def test_the_loop_learns_from_the_shaped_reward_and_logs_the_graded_distance(env
     enter the replay buffer's rewards, scaled; the training episodes' distance stays the graded one."""
     cfg = dataclasses.replace(ddpg.PRESETS["ddpg_report"], learning_starts=10 ** 6, reward_scale=10.0,
                               alive_bonus=0.02, fall_penalty=0.5)
-    env, agent = offpolicy.training_env(cfg, env), ddpg.DDPG(cfg, 3, 2)
+    env, agent = survival_shaped(env, cfg.alive_bonus, cfg.fall_penalty), ddpg.DDPG(cfg, 3, 2)
     state = offpolicy.init(cfg, env, agent, 4, jax.random.PRNGKey(0))
     state, metrics = offpolicy.make_epoch(cfg, env, agent, "raw41", 5)(state)
     buffer = state.buffer.data

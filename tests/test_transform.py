@@ -13,7 +13,7 @@ from l2r_jax.model import LEG_JOINTS, OBSERVED_BODIES
 from l2r_jax.task import NO_OBSTACLE, observation, strength_scale
 from l2r_jax.transform import (MIRROR_ACTION, MIRROR_PERMUTATIONS, OBS_LAYOUTS, RAW41_NAMES, TRANSFORMED57_NAMES,
                                TRANSFORMED57_SLICES, mirror_action, mirror_observation, transformed_observation)
-from l2r_jax.wrappers import FrameSkip, SurvivalShaping, TransformedObservation, make_env
+from l2r_jax.wrappers import FrameSkip, SurvivalShaping, TransformedObservation, make_env, survival_shaped
 
 from conftest import NUM_ENVS, Compiled
 
@@ -389,6 +389,13 @@ def test_survival_shaping_wraps_frame_skip_paying_per_env_step():
     env = SurvivalShaping(FrameSkip(Scripted(), 3), alive_bonus=0.01)
     s = jax.jit(env.step)(env.reset(None), jnp.zeros(2))
     assert float(s.metrics["reward/shaping"]) == pytest.approx(0.01) and float(s.reward) == pytest.approx(0.76)
+
+
+def test_survival_shaped_wraps_only_when_a_bonus_or_penalty_is_set():
+    env = Scripted()
+    assert survival_shaped(env) is env and survival_shaped(env, 0.0, 0.0) is env
+    shaped = survival_shaped(env, fall_penalty=0.5)
+    assert isinstance(shaped, SurvivalShaping) and (shaped.alive_bonus, shaped.fall_penalty) == (0.0, 0.5)
 
 
 def test_make_env_composes_the_wrappers_and_names_the_valid_observations():
