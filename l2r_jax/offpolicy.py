@@ -1,13 +1,14 @@
 """The off-policy training loop shared by DDPG and NAF, fully jitted.
 
 One training step acts in every env (deterministic policy, optionally parameter-space noise,
-plus Ornstein-Uhlenbeck noise, clipped to [0, 1]), steps the batched env, inserts the
-transitions into the on-device replay buffer, then runs ``updates_per_step`` gradient updates
-of the agent on sampled (optionally mirrored) batches. ``make_epoch`` scans ``steps_per_epoch``
-such steps in one jitted call with the state donated. Everything the run needs to continue
-exactly (networks, optimizers, buffer, normalizer, env states, noise, key, counters) is one
-pytree, ``OffPolicyState``, which is what checkpoints save. On several devices (``mesh``) the
-state is stacked, one slice per device, and the epoch data-parallel (``l2r_jax.parallel``).
+plus Ornstein-Uhlenbeck noise, of one scale or spread over the envs, clipped to [0, 1]), steps
+the batched env, inserts the transitions into the on-device replay buffer, then runs
+``updates_per_step`` gradient updates of the agent on sampled (optionally mirrored) batches.
+``make_epoch`` scans ``steps_per_epoch`` such steps in one jitted call with the state donated.
+Everything the run needs to continue exactly (networks, optimizers, buffer, normalizer, env
+states, noise, key, counters) is one pytree, ``OffPolicyState``, which is what checkpoints
+save. On several devices (``mesh``) the state is stacked, one slice per device, and the epoch
+data-parallel (``l2r_jax.parallel``).
 
 An agent (``l2r_jax.ddpg.DDPG``, ``l2r_jax.naf.NAF``) supplies ``init(key)``,
 ``policy(params, obs)`` (deterministic actions in [0, 1] from normalized observations),
@@ -48,6 +49,10 @@ class OffPolicyConfig:
     ou_theta: float = 0.15  # Ornstein-Uhlenbeck noise, one state per env
     ou_mu: float = 0.0
     ou_sigma: float = 0.2
+    # env i of n acts with OU sigma ou_sigma * i / (n - 1), from noiseless to ou_sigma (per-actor
+    # exploration as Ape-X's, Horgan et al. 2018), so that the buffer also holds the long episodes
+    # of near-deterministic acting; one env keeps ou_sigma; on several devices, over each device's envs
+    ou_sigma_spread: bool = False
     param_noise_std: float = 0.0  # initial std of parameter-space noise on the policy (0: off)
     param_noise_target: float = 0.1  # action distance the adaptive parameter noise aims at
     param_noise_interval: int = 50  # env steps between re-perturbations
@@ -141,6 +146,13 @@ def normalized(cfg: OffPolicyConfig, normalizer: norm_lib.Normalizer, obs: jax.A
     return norm_lib.apply(normalizer if cfg.normalize_obs else None, obs)
 
 
+def ou_sigma(cfg: OffPolicyConfig, num_envs: int) -> jax.Array:
+    """The OU noise scale of each env, ``[num_envs, 1]`` (``cfg.ou_sigma_spread``) or a scalar."""
+    if not cfg.ou_sigma_spread or num_envs == 1:
+        return jnp.asarray(cfg.ou_sigma)
+    return cfg.ou_sigma * jnp.linspace(0.0, 1.0, num_envs)[:, None]
+
+
 def make_step(cfg: OffPolicyConfig, env: Env, agent: Agent, obs_layout: str,
               across: parallel.Collectives = parallel.Collectives()):
     """The pure training step: (state, None) -> (state, per-step metrics). With ``across``
@@ -177,7 +189,8 @@ def make_step(cfg: OffPolicyConfig, env: Env, agent: Agent, obs_layout: str,
                                      _perturb(params, key_perturb, noise_std), behaviour)
         else:
             behaviour = params
-        ou = state.ou + cfg.ou_theta * (cfg.ou_mu - state.ou) + cfg.ou_sigma * jax.random.normal(key_ou, state.ou.shape)
+        kick = ou_sigma(cfg, obs.shape[0]) * jax.random.normal(key_ou, state.ou.shape)
+        ou = state.ou + cfg.ou_theta * (cfg.ou_mu - state.ou) + kick
         action = jnp.clip(agent.policy(behaviour, obs_n) + ou, 0.0, 1.0)
 
         nxt = step_env(env_state, action)

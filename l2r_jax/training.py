@@ -218,11 +218,19 @@ def prepare_run_dir(cfg: TrainConfig, name: str) -> Path:
     return run_dir
 
 
+# DDPG and NAF settings added after runs were made, at the values those runs trained with.
+OFFPOLICY_ADDED = {"alive_bonus": 0.0, "fall_penalty": 0.0, "ou_sigma_spread": False}
+
+
 def saved_config(run_dir: str | Path) -> dict[str, Any]:
     """``run_dir/config.json``, with the values that runs from before a setting trained with:
-    one device, and JAX's default matmul precision for the networks and the physics."""
+    one device, JAX's default matmul precision for the networks and the physics, and for DDPG
+    and NAF (an ``algo`` with ``ou_sigma``) ``OFFPOLICY_ADDED``."""
     saved = {"devices": 1, "network_precision": "default", **json.loads((Path(run_dir) / "config.json").read_text())}
-    return {**saved, "env": {"physics_precision": "default", **saved.get("env", {})}}
+    saved["env"] = {"physics_precision": "default", **saved.get("env", {})}
+    if "ou_sigma" in saved.get("algo", {}):
+        saved["algo"] = {**OFFPOLICY_ADDED, **saved["algo"]}
+    return saved
 
 
 def _differences(saved: dict, given: dict, prefix: str = "") -> list[tuple[str, Any, Any]]:

@@ -218,6 +218,20 @@ def test_parameter_noise_perturbs_the_acting_policy_and_adapts_its_std(bandit):
     assert float(state.param_noise_std) != 0.05  # adapted 5 times (every 2 steps), by 1.01 each
 
 
+def test_ou_sigma_spread_runs_env_0_noiseless_and_the_last_env_at_full_noise(bandit):
+    """``algo.ou_sigma_spread``: env i of n acts with OU sigma ``ou_sigma * i / (n - 1)``."""
+    cfg = dataclasses.replace(ddpg.PRESETS["ddpg_report"], learning_starts=10 ** 6, ou_sigma=0.2, ou_sigma_spread=True)
+    np.testing.assert_allclose(offpolicy.ou_sigma(cfg, 5)[:, 0], [0.0, 0.05, 0.1, 0.15, 0.2])
+    assert float(offpolicy.ou_sigma(cfg, 1)) == pytest.approx(0.2)  # one env: full noise
+    assert float(offpolicy.ou_sigma(dataclasses.replace(cfg, ou_sigma_spread=False), 5)) == pytest.approx(0.2)
+    env, agent = bandit, ddpg.DDPG(cfg, 3, 2)
+    state = offpolicy.init(cfg, env, agent, 8, jax.random.PRNGKey(0))
+    greedy = np.asarray(agent.policy(agent.policy_params(state.agent), jnp.ones((1, 3))))[0]
+    state, _ = offpolicy.make_epoch(cfg, env, agent, "raw41", 3)(state)
+    noise = np.asarray(state.buffer.data.action[:24]).reshape(3, 8, 2) - greedy  # [step, env, action]
+    assert np.all(noise[:, 0] == 0) and np.all(np.abs(noise[:, -1]) > 1e-4)
+
+
 def test_config_errors_name_the_field():
     with pytest.raises(ValueError, match="algo.batch_size"):
         dataclasses.replace(ddpg.PRESETS["ddpg"], batch_size=0)
@@ -417,6 +431,17 @@ def test_runs_from_before_the_precision_settings_resume_with_jax_s_default_preci
 def test_runs_from_before_the_precision_settings_resume_on_the_command_line_as_they_ran(tmp_path):
     resumed = import_train_py().compose([f"resume={old_run(tmp_path)}"])
     assert (resumed.network_precision, resumed.env.physics_precision) == ("default", "default")
+    assert training._prepare_run_dir(resumed, "ddpg") == tmp_path
+
+
+def test_ddpg_runs_from_before_the_survival_and_noise_spread_settings_resume_as_they_ran(tmp_path):
+    saved = training._jsonable(tiny_config(tmp_path))
+    for name in training.OFFPOLICY_ADDED:
+        del saved["algo"][name]
+    (tmp_path / "config.json").write_text(json.dumps(saved))
+    (tmp_path / "checkpoints").mkdir()
+    resumed = import_train_py().compose([f"resume={tmp_path}"])
+    assert (resumed.algo.alive_bonus, resumed.algo.fall_penalty, resumed.algo.ou_sigma_spread) == (0.0, 0.0, False)
     assert training._prepare_run_dir(resumed, "ddpg") == tmp_path
 
 
