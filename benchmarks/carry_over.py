@@ -1,0 +1,113 @@
+"""Carry-over of exported policies from MJX (float32, as trained) to C MuJoCo (float64, the CPU runner).
+
+    python benchmarks/carry_over.py POLICY.npz [POLICY.npz ...] [--episodes 16] [--noise 0 0.01] [--json out.json]
+
+At difficulty 0 every episode starts from the same state, so a deterministic evaluation is one
+trajectory, and a single replay in another simulator is one more. This runs each policy at
+difficulty 0 in both simulators with Gaussian noise of std ``--noise`` added to its excitations
+at every agent step (before the env clips them to [0, 1]): ``--episodes`` episodes of
+``--steps`` control steps (10 ms) in MJX on the default JAX device (float32,
+``l2r_jax.evaluate.make_episodes``, the policy in numpy by host callback as in
+``benchmarks/eval_policy.py``) and in C MuJoCo (float64, ``l2r_jax.run.run_episode``). A fall
+is an episode that ends before ``--steps`` (in MJX a non-finite simulation also ends one). Noise 0 runs one episode per simulator (they are all the same).
+
+One row per policy, noise and simulator: distance (m) mean, sd, min and max, falls, median
+control steps survived (``--json`` also keeps each episode's distance and steps). Where the two simulators' rows agree under noise, a gap between their
+noise-free episodes is chance (the gait's sensitivity), not a difference of the models.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+
+import jax  # noqa: E402
+import numpy as np  # noqa: E402
+
+from benchmarks.eval_policy import host_act  # noqa: E402
+from l2r_jax import run  # noqa: E402
+from l2r_jax.evaluate import make_episodes  # noqa: E402
+from l2r_jax.policy import load_policy  # noqa: E402
+from l2r_jax.wrappers import make_env  # noqa: E402
+
+
+class NoisyPolicy:
+    """``policy`` plus N(0, ``noise``^2) on each excitation, drawn from ``rng``; ``run_episode``'s interface."""
+
+    def __init__(self, policy, noise: float, rng: np.random.Generator):
+        self.policy, self.noise, self.rng = policy, noise, rng
+        self.obs_layout = policy.obs_layout
+
+    def __call__(self, obs):
+        return self.policy(obs) + self.noise * self.rng.standard_normal(self.policy.action_size)
+
+
+def c_mujoco_episodes(policy, episodes: int, noise: float, steps: int, seed: int):
+    """(distance m, control steps survived, fell) per episode, C MuJoCo float64."""
+    env = run.make_env(policy, difficulty=0, max_episode_steps=steps)
+    out = []
+    for e in range(episodes):
+        r = run.run_episode(NoisyPolicy(policy, noise, np.random.default_rng([seed, e])), env, seed + e)
+        out.append((r["distance_m"], r["steps"]))
+    distance, survived = (np.array(c) for c in zip(*out))
+    return distance, survived, survived < steps
+
+
+def mjx_episodes(policy, episodes: int, noise: float, steps: int, seed: int):
+    """(distance m, control steps survived, fell) per episode, MJX float32, one batch of ``episodes``."""
+    s = run.env_settings(policy, difficulty=0, max_episode_steps=steps)
+    env = make_env(obs=policy.obs_layout, frame_skip=s["frame_skip"], difficulty=0, max_obstacles=s["max_obstacles"],
+                   quirks_2017=s["quirks_2017"], max_episode_steps=steps, auto_reset=False)
+    run_all = make_episodes(env, host_act(policy), episodes, seed, s["frame_skip"], (steps,), action_noise=noise)
+    distance, survived = (np.asarray(x) for x in jax.device_get(run_all(None)[steps]))
+    return distance, survived, survived < steps
+
+
+def row(name: str, noise: float, sim: str, distance, steps, fell, wall: float) -> dict:
+    return {"policy": name, "noise": noise, "sim": sim, "episodes": len(distance),
+            "distance_mean_m": float(distance.mean()), "distance_sd_m": float(distance.std()),
+            "distance_min_m": float(distance.min()), "distance_max_m": float(distance.max()),
+            "falls": int(fell.sum()), "steps_median": float(np.median(steps)), "wall_s": wall,
+            "distance_m": distance.round(3).tolist(), "steps": steps.tolist()}
+
+
+def main():
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("policies", type=Path, nargs="+")
+    p.add_argument("--episodes", type=int, default=16)
+    p.add_argument("--noise", type=float, nargs="+", default=[0.0, 0.01], help="std of the excitation noise")
+    p.add_argument("--steps", type=int, default=1000, help="control steps per episode")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--json", type=Path)
+    args = p.parse_args()
+    if args.episodes < 1 or args.steps < 1 or min(args.noise) < 0:
+        p.error("--episodes and --steps must be >= 1 and --noise >= 0")
+    device = jax.devices()[0].device_kind
+    print(f"MJX on {device}; C MuJoCo on the host; difficulty 0, {args.steps}-step episodes\n")
+    print("| policy | noise | sim | episodes | distance mean (m) | sd | min | max | falls | median steps | wall (s) |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|")
+    rows = []
+    for path in args.policies:
+        policy = load_policy(path)
+        name = f"{path.parent.name}/{path.name}"
+        for noise in args.noise:
+            n = args.episodes if noise > 0 else 1
+            for sim, episodes in (("MJX float32", mjx_episodes), ("C MuJoCo float64", c_mujoco_episodes)):
+                t = time.perf_counter()
+                result = episodes(policy, n, noise, args.steps, args.seed)
+                r = {**row(name, noise, sim, *result, time.perf_counter() - t), "mjx_device": device}
+                rows.append(r)
+                print(f"| {name} | {noise:g} | {sim} | {n} | {r['distance_mean_m']:.2f} | {r['distance_sd_m']:.2f} | "
+                      f"{r['distance_min_m']:.2f} | {r['distance_max_m']:.2f} | {r['falls']} | "
+                      f"{r['steps_median']:.0f} | {r['wall_s']:.0f} |", flush=True)
+                if args.json:
+                    args.json.write_text(json.dumps(rows, indent=2))
+
+
+if __name__ == "__main__":
+    main()
