@@ -8,12 +8,14 @@ difficulty 0 in both simulators with Gaussian noise of std ``--noise`` added to 
 at every agent step (before the env clips them to [0, 1]): ``--episodes`` episodes of
 ``--steps`` control steps (10 ms) in MJX on the default JAX device (float32,
 ``l2r_jax.evaluate.make_episodes``, the policy in numpy by host callback as in
-``benchmarks/eval_policy.py``) and in C MuJoCo (float64, ``l2r_jax.run.run_episode``). A fall
-is an episode that ends before ``--steps`` (in MJX a non-finite simulation also ends one). Noise 0 runs one episode per simulator (they are all the same).
+``benchmarks/eval_policy.py``; float64 with ``JAX_ENABLE_X64=1``) and in C MuJoCo (float64,
+``l2r_jax.run.run_episode``). A fall is an episode that ends before ``--steps`` (in MJX a
+non-finite simulation also ends one). Noise 0 runs one episode per simulator (all are the same).
 
 One row per policy, noise and simulator: distance (m) mean, sd, min and max, falls, median
-control steps survived (``--json`` also keeps each episode's distance and steps). Where the two simulators' rows agree under noise, a gap between their
-noise-free episodes is chance (the gait's sensitivity), not a difference of the models.
+control steps survived (``--json`` also keeps each episode's distance and steps). Where the two
+simulators' rows agree under noise, a gap between their noise-free episodes is chance (the
+gait's sensitivity), not a difference of the simulations.
 """
 
 from __future__ import annotations
@@ -88,6 +90,7 @@ def main():
     if args.episodes < 1 or args.steps < 1 or min(args.noise) < 0:
         p.error("--episodes and --steps must be >= 1 and --noise >= 0")
     device = jax.devices()[0].device_kind
+    mjx_dtype = "float64" if jax.config.jax_enable_x64 else "float32"  # JAX_ENABLE_X64=1: MJX in float64
     print(f"MJX on {device}; C MuJoCo on the host; difficulty 0, {args.steps}-step episodes\n")
     print("| policy | noise | sim | episodes | distance mean (m) | sd | min | max | falls | median steps | wall (s) |")
     print("|---|---|---|---|---|---|---|---|---|---|---|")
@@ -97,7 +100,7 @@ def main():
         name = f"{path.parent.name}/{path.name}"
         for noise in args.noise:
             n = args.episodes if noise > 0 else 1
-            for sim, episodes in (("MJX float32", mjx_episodes), ("C MuJoCo float64", c_mujoco_episodes)):
+            for sim, episodes in ((f"MJX {mjx_dtype}", mjx_episodes), ("C MuJoCo float64", c_mujoco_episodes)):
                 t = time.perf_counter()
                 result = episodes(policy, n, noise, args.steps, args.seed)
                 r = {**row(name, noise, sim, *result, time.perf_counter() - t), "mjx_device": device}
