@@ -34,7 +34,7 @@ import numpy as np  # noqa: E402
 from benchmarks.eval_policy import host_act  # noqa: E402
 from l2r_jax import run  # noqa: E402
 from l2r_jax.evaluate import make_episodes  # noqa: E402
-from l2r_jax.policy import load_policy  # noqa: E402
+from l2r_jax.policy import PolicyFileError, load_policy  # noqa: E402
 from l2r_jax.wrappers import make_env  # noqa: E402
 
 
@@ -61,7 +61,8 @@ def c_mujoco_episodes(policy, episodes: int, noise: float, steps: int, seed: int
 
 
 def mjx_episodes(policy, episodes: int, noise: float, steps: int, seed: int):
-    """(distance m, control steps survived, fell) per episode, MJX float32, one batch of ``episodes``."""
+    """(distance m, control steps survived, fell) per episode, MJX (float32; float64 under
+    ``JAX_ENABLE_X64=1``), one batch of ``episodes``."""
     s = run.env_settings(policy, difficulty=0, max_episode_steps=steps)
     env = make_env(obs=policy.obs_layout, frame_skip=s["frame_skip"], difficulty=0, max_obstacles=s["max_obstacles"],
                    quirks_2017=s["quirks_2017"], max_episode_steps=steps, auto_reset=False)
@@ -87,16 +88,21 @@ def main():
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--json", type=Path)
     args = p.parse_args()
-    if args.episodes < 1 or args.steps < 1 or min(args.noise) < 0:
+    if args.episodes < 1 or args.steps < 1 or not all(n >= 0 for n in args.noise):
         p.error("--episodes and --steps must be >= 1 and --noise >= 0")
+    policies = []
+    for path in args.policies:  # all loaded before any runs, so that a bad file stops it at once
+        try:
+            policies.append((path, load_policy(path)))
+        except (OSError, PolicyFileError) as e:
+            p.error(str(e))
     device = jax.devices()[0].device_kind
     mjx_dtype = "float64" if jax.config.jax_enable_x64 else "float32"  # JAX_ENABLE_X64=1: MJX in float64
     print(f"MJX on {device}; C MuJoCo on the host; difficulty 0, {args.steps}-step episodes\n")
     print("| policy | noise | sim | episodes | distance mean (m) | sd | min | max | falls | median steps | wall (s) |")
     print("|---|---|---|---|---|---|---|---|---|---|---|")
     rows = []
-    for path in args.policies:
-        policy = load_policy(path)
+    for path, policy in policies:
         name = f"{path.parent.name}/{path.name}"
         for noise in args.noise:
             n = args.episodes if noise > 0 else 1
