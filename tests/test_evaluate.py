@@ -9,7 +9,7 @@ from l2r_jax.evaluate import make_episodes, make_evaluate
 
 from conftest import Bandit
 
-ENVS = 512
+ENVS = 2048
 
 
 def half(params, obs):
@@ -32,8 +32,9 @@ def test_action_noise_makes_the_episodes_differ_with_the_noise_variance_it_adds(
     episodes = make_episodes(env, half, ENVS, seed=0, episode_steps=(1,), action_noise=0.1)
     distance = np.asarray(episodes(None)[1][0])
     assert len(np.unique(distance)) == ENVS
-    # E[(0.5 + e - 0.7)^2] = 0.04 + 0.01 per excitation, 2 excitations; sd of the mean about 7e-4
-    assert distance.mean() == pytest.approx(-2 * (0.04 + 0.01), abs=3e-3)
+    # E[(0.5 + e - 0.7)^2] = 0.04 + 0.01 per excitation, 2 excitations (-0.08 without noise);
+    # an episode's sd is 0.06, the mean's 1.3e-3
+    assert distance.mean() == pytest.approx(-2 * (0.04 + 0.01), abs=6e-3)
     np.testing.assert_array_equal(distance, np.asarray(episodes(None)[1][0]))  # same noise every call
     other = make_episodes(env, half, ENVS, seed=1, episode_steps=(1,), action_noise=0.1)
     assert not np.array_equal(distance, np.asarray(other(None)[1][0]))
