@@ -31,11 +31,10 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 import jax  # noqa: E402
 import numpy as np  # noqa: E402
 
-from benchmarks.eval_policy import host_act  # noqa: E402
+from benchmarks.eval_policy import host_act, policy_env  # noqa: E402
 from l2r_jax import run  # noqa: E402
 from l2r_jax.evaluate import make_episodes  # noqa: E402
 from l2r_jax.policy import PolicyFileError, load_policy  # noqa: E402
-from l2r_jax.wrappers import make_env  # noqa: E402
 
 
 class NoisyPolicy:
@@ -50,32 +49,29 @@ class NoisyPolicy:
 
 
 def c_mujoco_episodes(policy, episodes: int, noise: float, steps: int, seed: int):
-    """(distance m, control steps survived, fell) per episode, C MuJoCo float64."""
+    """(distance m, control steps survived) per episode, C MuJoCo float64."""
     env = run.make_env(policy, difficulty=0, max_episode_steps=steps)
     out = []
     for e in range(episodes):
         r = run.run_episode(NoisyPolicy(policy, noise, np.random.default_rng([seed, e])), env, seed + e)
         out.append((r["distance_m"], r["steps"]))
-    distance, survived = (np.array(c) for c in zip(*out))
-    return distance, survived, survived < steps
+    return tuple(np.array(c) for c in zip(*out))
 
 
 def mjx_episodes(policy, episodes: int, noise: float, steps: int, seed: int):
-    """(distance m, control steps survived, fell) per episode, MJX (float32; float64 under
+    """(distance m, control steps survived) per episode, MJX (float32; float64 under
     ``JAX_ENABLE_X64=1``), one batch of ``episodes``."""
-    s = run.env_settings(policy, difficulty=0, max_episode_steps=steps)
-    env = make_env(obs=policy.obs_layout, frame_skip=s["frame_skip"], difficulty=0, max_obstacles=s["max_obstacles"],
-                   quirks_2017=s["quirks_2017"], max_episode_steps=steps, auto_reset=False)
-    run_all = make_episodes(env, host_act(policy), episodes, seed, s["frame_skip"], (steps,), action_noise=noise)
-    distance, survived = (np.asarray(x) for x in jax.device_get(run_all(None)[steps]))
-    return distance, survived, survived < steps
+    env, frame_skip = policy_env(policy, difficulty=0, max_episode_steps=steps)
+    run_all = make_episodes(env, host_act(policy), episodes, seed, frame_skip, (steps,), action_noise=noise)
+    return tuple(np.asarray(x) for x in jax.device_get(run_all(None)[steps]))
 
 
-def row(name: str, noise: float, sim: str, distance, steps, fell, wall: float) -> dict:
+def row(name: str, noise: float, sim: str, limit: int, distance, steps, wall: float) -> dict:
+    """The table's and JSON's row of episodes of at most ``limit`` control steps; a fall ends one sooner."""
     return {"policy": name, "noise": noise, "sim": sim, "episodes": len(distance),
             "distance_mean_m": float(distance.mean()), "distance_sd_m": float(distance.std()),
             "distance_min_m": float(distance.min()), "distance_max_m": float(distance.max()),
-            "falls": int(fell.sum()), "steps_median": float(np.median(steps)), "wall_s": wall,
+            "falls": int((steps < limit).sum()), "steps_median": float(np.median(steps)), "wall_s": wall,
             "distance_m": distance.round(3).tolist(), "steps": steps.tolist()}
 
 
@@ -109,7 +105,7 @@ def main():
             for sim, episodes in ((f"MJX {mjx_dtype}", mjx_episodes), ("C MuJoCo float64", c_mujoco_episodes)):
                 t = time.perf_counter()
                 result = episodes(policy, n, noise, args.steps, args.seed)
-                r = {**row(name, noise, sim, *result, time.perf_counter() - t), "mjx_device": device}
+                r = {**row(name, noise, sim, args.steps, *result, time.perf_counter() - t), "mjx_device": device}
                 rows.append(r)
                 print(f"| {name} | {noise:g} | {sim} | {n} | {r['distance_mean_m']:.2f} | {r['distance_sd_m']:.2f} | "
                       f"{r['distance_min_m']:.2f} | {r['distance_max_m']:.2f} | {r['falls']} | "

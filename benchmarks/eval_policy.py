@@ -36,6 +36,16 @@ def host_act(policy):
     return act
 
 
+def policy_env(policy, physics_precision: str = "float32", **settings):
+    """(MJX env without auto-reset, frame skip) of ``policy``'s env settings (``env_settings``;
+    ``settings`` such as ``difficulty`` or ``max_episode_steps`` override them)."""
+    s = env_settings(policy, **settings)
+    env = make_env(obs=policy.obs_layout, frame_skip=s["frame_skip"], difficulty=s["difficulty"],
+                   max_obstacles=s["max_obstacles"], quirks_2017=s["quirks_2017"],
+                   max_episode_steps=s["max_episode_steps"], auto_reset=False, physics_precision=physics_precision)
+    return env, s["frame_skip"]
+
+
 def main():
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("policy", type=Path)
@@ -45,16 +55,13 @@ def main():
     p.add_argument("--json", type=Path)
     args = p.parse_args()
     policy = load_policy(args.policy)
-    s = env_settings(policy)
     rows = []
     print(f"{args.policy} on {jax.devices()[0].device_kind}, {args.envs} envs\n")
     print("| physics_precision | distance, 500 steps (m) | steps survived | distance, 1000 steps (m) | steps survived | wall (s) |")
     print("|---|---|---|---|---|---|")
     for precision in args.precisions:
-        env = make_env(obs=policy.obs_layout, frame_skip=s["frame_skip"], difficulty=s["difficulty"],
-                       max_obstacles=s["max_obstacles"], quirks_2017=s["quirks_2017"],
-                       max_episode_steps=s["max_episode_steps"], auto_reset=False, physics_precision=precision)
-        evaluate = make_evaluate(env, host_act(policy), args.envs, args.seed, s["frame_skip"], (500, 1000))
+        env, frame_skip = policy_env(policy, precision)
+        evaluate = make_evaluate(env, host_act(policy), args.envs, args.seed, frame_skip, (500, 1000))
         t = time.perf_counter()
         m = {k: float(v) for k, v in jax.device_get(evaluate(None)).items()}
         rows.append({"physics_precision": precision, "device": jax.devices()[0].device_kind, **m,

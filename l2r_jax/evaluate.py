@@ -53,8 +53,8 @@ def make_episodes(env: Env, act: Callable[[Any, jax.Array], jax.Array], num_envs
             return (nxt, alive, distance, steps), (distance, steps)
 
         init = (state, jnp.ones(num_envs, bool), jnp.zeros(num_envs), jnp.zeros(num_envs, jnp.int32))
-        noise_keys = jax.random.split(jax.random.fold_in(key, 1), length)
-        _, (distance, steps) = jax.lax.scan(body, init, noise_keys)
+        noise_keys = jax.random.split(jax.random.fold_in(key, 1), length) if action_noise else None
+        _, (distance, steps) = jax.lax.scan(body, init, noise_keys, length=length)
         return {t: (distance[h - 1], jnp.minimum(steps[h - 1], t)) for t, h in horizons.items()}
 
     return jax.jit(episodes)
