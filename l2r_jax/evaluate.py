@@ -61,13 +61,13 @@ def make_episodes(env: Env, act: Callable[[Any, jax.Array], jax.Array], num_envs
 
 
 def make_evaluate(env: Env, act: Callable[[Any, jax.Array], jax.Array], num_envs: int, seed: int,
-                  frame_skip: int = 1, episode_steps: tuple[int, ...] = EPISODE_STEPS):
-    """Jitted ``evaluate(params) -> metrics``: the means over ``make_episodes``' episodes (no noise).
+                  frame_skip: int = 1, episode_steps: tuple[int, ...] = EPISODE_STEPS, action_noise: float = 0.0):
+    """Jitted ``evaluate(params) -> metrics``: the means over ``make_episodes``' episodes.
 
     Metrics per T in ``episode_steps``: ``eval/distance_m_T`` (mean pelvis progress, m, until the
     fall or T control steps) and ``eval/steps_T`` (mean control steps survived, at most T).
     """
-    episodes = make_episodes(env, act, num_envs, seed, frame_skip, episode_steps)
+    episodes = make_episodes(env, act, num_envs, seed, frame_skip, episode_steps, action_noise)
 
     def evaluate(params):
         out = {}

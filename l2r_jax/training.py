@@ -109,6 +109,9 @@ class TrainConfig:
     eval_envs: int = 16
     eval_seed: int = 12345
     eval_episode_steps: tuple[int, ...] = EPISODE_STEPS  # control steps per evaluation episode
+    # sd of N(0, sd^2) noise on the evaluation's excitations (l2r_jax.evaluate.make_episodes): at
+    # difficulty 0 the episodes of a deterministic policy are copies, with noise they are samples
+    eval_action_noise: float = 0.0
     max_minutes: float | None = None  # also stop (checkpoint, export) after this much training wall time
     num_devices: int = 0  # devices to train on, data-parallel (l2r_jax.parallel); 0: every visible one
     distributed: DistributedSettings = dataclasses.field(default_factory=DistributedSettings)
@@ -124,6 +127,8 @@ class TrainConfig:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
         if self.num_devices < 0:
             raise ValueError(f"num_devices must be >= 0 (0: all visible), got {self.num_devices}")
+        if not 0 <= self.eval_action_noise < float("inf"):
+            raise ValueError(f"eval_action_noise must be finite and >= 0, got {self.eval_action_noise!r}")
         if self.distributed.num_processes > 1:
             if self.run_dir is None and self.resume is None:
                 raise ValueError("run_dir must be given (the same shared folder) when training across processes")
@@ -224,9 +229,10 @@ OFFPOLICY_ADDED = {"alive_bonus": 0.0, "fall_penalty": 0.0, "ou_sigma_spread": F
 
 def saved_config(run_dir: str | Path) -> dict[str, Any]:
     """``run_dir/config.json``, with the values that runs from before a setting trained with:
-    one device, JAX's default matmul precision for the networks and the physics, and for DDPG
-    and NAF (an ``algo`` with ``ou_sigma``) ``OFFPOLICY_ADDED``."""
-    saved = {"devices": 1, "network_precision": "default", **json.loads((Path(run_dir) / "config.json").read_text())}
+    one device, JAX's default matmul precision for the networks and the physics, noise-free
+    evaluations, and for DDPG and NAF (an ``algo`` with ``ou_sigma``) ``OFFPOLICY_ADDED``."""
+    saved = {"devices": 1, "network_precision": "default", "eval_action_noise": 0.0,
+             **json.loads((Path(run_dir) / "config.json").read_text())}
     saved["env"] = {"physics_precision": "default", **saved.get("env", {})}
     if "ou_sigma" in saved.get("algo", {}):
         saved["algo"] = {**OFFPOLICY_ADDED, **saved["algo"]}
@@ -252,7 +258,8 @@ def _prepare_run_dir(cfg: TrainConfig, name: str) -> Path:
             raise RunDirError(f"resume={cfg.resume}: no checkpoints/ folder there to resume from")
         saved = saved_config(run_dir)
         mine = {**_jsonable(cfg), "devices": cfg.devices()}
-        keys = ("algo", "env", "num_envs", "steps_per_epoch", "seed", "devices", "network_precision")
+        keys = ("algo", "env", "num_envs", "steps_per_epoch", "seed", "devices", "network_precision",
+                "eval_action_noise")
         differences = _differences({k: saved.get(k) for k in keys}, {k: mine.get(k) for k in keys})
         if differences:
             changed = dict.fromkeys(key.split(".")[0] for key, _, _ in differences)
@@ -440,7 +447,7 @@ def _export_info(run_dir: Path, steps: int) -> dict:
 
 def _make_evaluate(cfg: TrainConfig, eval_env, act):
     return make_evaluate(eval_env, act, cfg.eval_envs, cfg.eval_seed, cfg.env.frame_skip,
-                         tuple(cfg.eval_episode_steps))
+                         tuple(cfg.eval_episode_steps), cfg.eval_action_noise)
 
 
 def train(cfg: TrainConfig) -> Path:

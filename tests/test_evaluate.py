@@ -40,6 +40,14 @@ def test_action_noise_makes_the_episodes_differ_with_the_noise_variance_it_adds(
     assert not np.array_equal(distance, np.asarray(other(None)[1][0]))
 
 
+def test_the_evaluation_with_noise_is_the_mean_of_the_noisy_episodes():
+    env = Bandit(auto_reset=False)
+    distance = make_episodes(env, half, ENVS, seed=0, episode_steps=(1,), action_noise=0.1)(None)[1][0]
+    metrics = make_evaluate(env, half, ENVS, seed=0, episode_steps=(1,), action_noise=0.1)(None)
+    assert float(metrics["eval/distance_m_1"]) == pytest.approx(float(distance.mean()), rel=1e-6)
+    assert float(metrics["eval/distance_m_1"]) < -0.09  # noise-free -0.08; with noise about -0.10
+
+
 def test_negative_or_nan_action_noise_is_refused():
     for bad in (-0.1, float("nan")):
         with pytest.raises(ValueError, match="action_noise must be >= 0"):

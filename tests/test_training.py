@@ -368,6 +368,29 @@ def test_resume_refuses_changed_settings_and_names_both_values(tiny_run):
         training.train(cfg)
 
 
+def test_evaluation_noise_is_a_setting_of_the_run_that_a_resume_keeps(tiny_run):
+    assert training.saved_config(tiny_run)["eval_action_noise"] == 0.0
+    with pytest.raises(training.RunDirError, match=r"eval_action_noise: 0.0 in the run, 0.01 given"):
+        training.train(tiny_config(None, resume=str(tiny_run), eval_action_noise=0.01))
+
+
+@pytest.mark.parametrize("bad", [-0.01, float("nan"), float("inf")])
+def test_evaluation_noise_must_be_finite_and_not_negative(bad):
+    with pytest.raises(ValueError, match="eval_action_noise must be finite and >= 0"):
+        tiny_config(None, eval_action_noise=bad)
+
+
+def test_the_run_s_evaluation_adds_its_evaluation_noise():
+    """``eval_action_noise`` reaches the episodes: on the bandit (one-step episodes, progress
+    -sum((a - 0.7)^2)) a constant policy's evaluation falls by about 2 * sd^2 with noise."""
+    half = lambda params, obs: jnp.full(obs.shape[:-1] + (2,), 0.5)
+    metrics = {sd: training._make_evaluate(tiny_config(None, eval_envs=1024, eval_episode_steps=(1,),
+                                                       eval_action_noise=sd), Bandit(auto_reset=False), half)(None)
+               for sd in (0.0, 0.1)}
+    assert float(metrics[0.0]["eval/distance_m_1"]) == pytest.approx(-0.08, rel=1e-5)
+    assert float(metrics[0.1]["eval/distance_m_1"]) == pytest.approx(-0.1, abs=0.01)
+
+
 def test_resume_refuses_a_time_limit_the_run_has_used_up(tiny_run):
     """``max_minutes`` counts the run's whole training time, resumes included: a resume with none
     left would stop after one epoch, so it is refused, and nothing in the run changes."""
@@ -400,7 +423,8 @@ def test_deleting_resume_on_the_command_line_takes_no_run_settings(tmp_path):
     train = import_train_py()
     assert train.with_run_settings([f"~resume={tmp_path}", "seed=1"]) == [f"~resume={tmp_path}", "seed=1"]
     assert train.with_run_settings([f"+resume={tmp_path}"]) == [  # with saved_config's defaults of older runs
-        "network_precision='default'", "num_envs=8", "env.physics_precision='default'", f"+resume={tmp_path}"]
+        "network_precision='default'", "eval_action_noise=0.0", "num_envs=8", "env.physics_precision='default'",
+        f"+resume={tmp_path}"]
 
 
 def test_resume_refuses_a_run_whose_algorithm_settings_match_no_algorithm(tmp_path):
