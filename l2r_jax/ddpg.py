@@ -47,6 +47,9 @@ class DDPGConfig(OffPolicyConfig):
         super().__post_init__()
         if not 0.0 < self.tau <= 1.0:
             raise ValueError(f"algo.tau must be in (0, 1], got {self.tau}")
+        for name in ("actor_lr", "critic_lr"):
+            if not getattr(self, name) > 0:
+                raise ValueError(f"algo.{name} must be > 0, got {getattr(self, name)}")
         for name in ("actor_hidden", "critic_hidden"):
             if not getattr(self, name) or min(getattr(self, name)) < 1:
                 raise ValueError(f"algo.{name} must be a non-empty list of positive sizes, got {getattr(self, name)}")

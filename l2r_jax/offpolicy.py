@@ -28,6 +28,7 @@ from flax import struct
 
 from l2r_jax import normalizer as norm_lib
 from l2r_jax import parallel, replay
+from l2r_jax.checks import check_finite_floats
 from l2r_jax.transform import mirror_action, mirror_observation
 
 
@@ -59,11 +60,16 @@ class OffPolicyConfig:
     mirror: bool = False  # also learn from each sampled batch mirrored left/right
 
     def __post_init__(self):
+        check_finite_floats(self, "algo.")  # a subclass's fields too
         for name in ("replay_size", "batch_size", "updates_per_step", "param_noise_interval"):
             if getattr(self, name) < 1:
                 raise ValueError(f"algo.{name} must be >= 1, got {getattr(self, name)}")
         if not 0.0 < self.gamma <= 1.0:
             raise ValueError(f"algo.gamma must be in (0, 1], got {self.gamma}")
+        if not self.reward_scale > 0:
+            raise ValueError(f"algo.reward_scale must be > 0, got {self.reward_scale}")
+        if not 0.0 <= self.ou_theta <= 1.0:
+            raise ValueError(f"algo.ou_theta must be in [0, 1], got {self.ou_theta}")
         for name in ("learning_starts", "ou_sigma", "param_noise_std", "param_noise_target", "alive_bonus",
                      "fall_penalty"):
             if getattr(self, name) < 0:

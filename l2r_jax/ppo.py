@@ -44,6 +44,7 @@ import jax.numpy as jnp
 import numpy as np
 from brax.envs.base import Env, State, Wrapper
 
+from l2r_jax.checks import check_finite_floats
 from l2r_jax.compat import install_jax_shims_for_brax
 from l2r_jax.wrappers import survival_shaped
 
@@ -92,6 +93,7 @@ class PPOConfig:
     normalize_advantage: bool = True
 
     def __post_init__(self):
+        check_finite_floats(self, "algo.")
         for name in ("policy_hidden", "value_hidden"):
             sizes = getattr(self, name)
             if not sizes or min(sizes) < 1:

@@ -39,6 +39,7 @@ import numpy as np
 from l2r_jax import ddpg, naf, offpolicy, parallel, ppo
 from l2r_jax.evaluate import EPISODE_STEPS, eval_metric_names, make_evaluate
 from l2r_jax.system import append_system_record
+from l2r_jax.checks import check_finite_floats
 from l2r_jax.task import MATMUL_PRECISIONS, check_matmul_precision
 from l2r_jax.transform import OBS_LAYOUTS
 from l2r_jax.wrappers import make_env, survival_shaped
@@ -127,8 +128,11 @@ class TrainConfig:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
         if self.num_devices < 0:
             raise ValueError(f"num_devices must be >= 0 (0: all visible), got {self.num_devices}")
-        if not 0 <= self.eval_action_noise < float("inf"):
-            raise ValueError(f"eval_action_noise must be finite and >= 0, got {self.eval_action_noise!r}")
+        check_finite_floats(self)
+        if self.eval_action_noise < 0:
+            raise ValueError(f"eval_action_noise must be >= 0, got {self.eval_action_noise}")
+        if self.max_minutes is not None and self.max_minutes < 0:
+            raise ValueError(f"max_minutes must be >= 0 (or null: no limit), got {self.max_minutes}")
         if self.distributed.num_processes > 1:
             if self.run_dir is None and self.resume is None:
                 raise ValueError("run_dir must be given (the same shared folder) when training across processes")

@@ -374,10 +374,30 @@ def test_evaluation_noise_is_a_setting_of_the_run_that_a_resume_keeps(tiny_run):
         training.train(tiny_config(None, resume=str(tiny_run), eval_action_noise=0.01))
 
 
-@pytest.mark.parametrize("bad", [-0.01, float("nan"), float("inf")])
-def test_evaluation_noise_must_be_finite_and_not_negative(bad):
-    with pytest.raises(ValueError, match="eval_action_noise must be finite and >= 0"):
-        tiny_config(None, eval_action_noise=bad)
+@pytest.mark.parametrize("preset, setting, value, message", [
+    ("ddpg", "alive_bonus", float("nan"), "algo.alive_bonus must be finite, got nan"),
+    ("ddpg", "actor_lr", 0.0, "algo.actor_lr must be > 0"),
+    ("ddpg", "ou_theta", 1.5, r"algo.ou_theta must be in \[0, 1\]"),
+    ("naf", "reward_scale", -1.0, "algo.reward_scale must be > 0"),
+    ("naf", "ou_mu", float("inf"), "algo.ou_mu must be finite, got inf"),
+    ("ppo", "fall_penalty", float("nan"), "algo.fall_penalty must be finite"),
+    ("ppo", "learning_rate", float("inf"), "algo.learning_rate must be finite"),
+])
+def test_algorithm_settings_refuse_non_finite_and_out_of_range_values_naming_them(preset, setting, value, message):
+    with pytest.raises(ValueError, match=message):
+        dataclasses.replace(import_train_py().PRESETS[preset], **{setting: value})
+
+
+@pytest.mark.parametrize("setting, value, message", [
+    ("eval_action_noise", -0.01, "eval_action_noise must be >= 0"),
+    ("eval_action_noise", float("nan"), "eval_action_noise must be finite"),
+    ("eval_action_noise", float("inf"), "eval_action_noise must be finite"),
+    ("max_minutes", -1.0, r"max_minutes must be >= 0 \(or null: no limit\)"),
+    ("max_minutes", float("nan"), "max_minutes must be finite"),
+])
+def test_training_settings_refuse_non_finite_and_negative_values_naming_them(setting, value, message):
+    with pytest.raises(ValueError, match=message):
+        tiny_config(None, **{setting: value})
 
 
 def test_the_run_s_evaluation_adds_its_evaluation_noise():
