@@ -37,9 +37,9 @@ import jax.numpy as jnp
 import numpy as np
 
 from l2r_jax import ddpg, naf, offpolicy, parallel, ppo
+from l2r_jax.checks import check_finite_floats
 from l2r_jax.evaluate import EPISODE_STEPS, eval_metric_names, make_evaluate
 from l2r_jax.system import append_system_record
-from l2r_jax.checks import check_finite_floats
 from l2r_jax.task import MATMUL_PRECISIONS, check_matmul_precision
 from l2r_jax.transform import OBS_LAYOUTS
 from l2r_jax.wrappers import make_env, survival_shaped
