@@ -4,9 +4,10 @@
     python benchmarks/report_table.py --out runs/report --run "algo=ppo num_envs=4096" --max-minutes 15
 
 Each ``--run`` (``python train.py`` overrides, see ``train_curves.py``) trains to the largest
-budget (or ``--max-minutes``), evaluated every ``--eval-every`` env steps (32 deterministic
-episodes of 500 and 1000 control steps on separate envs). A budget's cell is the first
-evaluation at or after it (epochs end on whole batches, so a few % later for PPO): 500-step
+budget (or ``--max-minutes``), evaluated at each budget and every ``--eval-every`` env steps
+(0: at the budgets only; 32 deterministic episodes of 500 and 1000 control steps on separate
+envs). A budget's cell is the first evaluation at or after it (epochs end on whole batches, so
+a few % later for PPO): 500-step
 distance (m) / steps survived, 1000-step distance, and the training wall time (s, compiling
 included). The report's numbers (its own runs, days of OpenSim) are printed beside them.
 ``--out/results.json`` holds the cells.
@@ -55,9 +56,11 @@ def main():
     p.add_argument("--out", type=Path, required=True)
     p.add_argument("--run", action="append", help="train.py overrides (default: RUNS)")
     p.add_argument("--budgets", type=int, nargs="+", default=list(BUDGETS))
-    p.add_argument("--eval-every", type=int, default=500_000)
+    p.add_argument("--eval-every", type=int, default=500_000, help="env steps; 0: evaluate at the budgets only")
     p.add_argument("--max-minutes", type=float, default=None, help="stop each run after this much wall time")
     args = p.parse_args()
+    if args.eval_every < 0 or min(args.budgets) < 1:
+        p.error("--eval-every must be >= 0 and --budgets >= 1")
     args.out.mkdir(parents=True, exist_ok=True)
     header = " | ".join(f"{b / 1e6:g}M" for b in args.budgets)
     print(f"| run | {header} |\n|---|{'---|' * len(args.budgets)}")
@@ -65,8 +68,9 @@ def main():
         print(f"| report: {name} | " + " | ".join(str(numbers.get(b, "")) for b in args.budgets) + " |")
     results = {}
     for overrides in args.run or RUNS:
-        settings = dict(total_steps=max(args.budgets), eval_every=args.eval_every, checkpoint_every=max(args.budgets),
-                        eval_episode_steps="[500,1000]")
+        settings = dict(total_steps=max(args.budgets), eval_every=args.eval_every or max(args.budgets),
+                        eval_at="[" + ",".join(map(str, sorted(args.budgets))) + "]",
+                        checkpoint_every=max(args.budgets), eval_episode_steps="[500,1000]")
         if args.max_minutes is not None:
             settings["max_minutes"] = args.max_minutes
         results[overrides] = cells(train_run(overrides, args.out, **settings), args.budgets)

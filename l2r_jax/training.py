@@ -107,6 +107,7 @@ class TrainConfig:
     resume: str | None = None  # a run_dir to continue from its last checkpoint
     checkpoint_every: int = 100_000  # env steps
     eval_every: int = 100_000  # env steps
+    eval_at: tuple[int, ...] = ()  # env steps at which to evaluate as well (e.g. the report's budgets)
     eval_envs: int = 16
     eval_seed: int = 12345
     eval_episode_steps: tuple[int, ...] = EPISODE_STEPS  # control steps per evaluation episode
@@ -128,6 +129,8 @@ class TrainConfig:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
         if self.num_devices < 0:
             raise ValueError(f"num_devices must be >= 0 (0: all visible), got {self.num_devices}")
+        if any(s < 1 for s in self.eval_at):
+            raise ValueError(f"eval_at must hold env steps >= 1, got {list(self.eval_at)}")
         check_finite_floats(self)
         if self.eval_action_noise < 0:
             raise ValueError(f"eval_action_noise must be >= 0, got {self.eval_action_noise}")
@@ -363,6 +366,19 @@ def _due(before: int, after: int, every: int) -> bool:
     return after // every > before // every
 
 
+def _eval_due(cfg: TrainConfig, before: int, after: int) -> bool:
+    """Whether an epoch from ``before`` to ``after`` env steps crossed ``eval_every`` or an ``eval_at`` step."""
+    return _due(before, after, cfg.eval_every) or any(before < s <= after for s in cfg.eval_at)
+
+
+def _epoch_steps(cfg: TrainConfig, start: int) -> int:
+    """The longest epoch (env steps) that ends no later than each evaluation and checkpoint
+    falls due after ``start``: the shortest of the intervals and of the gaps between
+    ``start`` and the ``eval_at`` steps ahead."""
+    ahead = sorted({s for s in cfg.eval_at if start < s <= cfg.total_steps} | {start})
+    return min(cfg.eval_every, cfg.checkpoint_every, *(b - a for a, b in zip(ahead, ahead[1:])))
+
+
 def _checkpoints(cfg: TrainConfig, run_dir: Path):
     """The run's Orbax manager and the step to resume from (None for a new run)."""
     import orbax.checkpoint as ocp
@@ -417,7 +433,7 @@ class _Epochs:
         wall = time.perf_counter() - self.t_start
         out_of_time = cfg.max_minutes is not None and wall >= 60 * cfg.max_minutes
         last = self.done() or out_of_time
-        evaluated = _due(before, steps, cfg.eval_every) or last
+        evaluated = _eval_due(cfg, before, steps) or last
         if evaluated:
             row = {**row, **{k: float(v) for k, v in jax.device_get(self.evaluate(eval_params)).items()}}
         self.log.write(steps, wall, row)
@@ -555,7 +571,7 @@ def _train_ppo(cfg: TrainConfig, run_dir: Path):
                  resume_step)
     remaining = max(0, cfg.total_steps - start)
     warmup = cfg.algo.warmup_steps(cfg.num_envs, restoring=params is not None)
-    num_epochs = max(1, min(math.ceil(remaining / min(cfg.eval_every, cfg.checkpoint_every)),
+    num_epochs = max(1, min(math.ceil(remaining / _epoch_steps(cfg, start)),
                             math.ceil(max(remaining - warmup, 1) / cfg.algo.steps_per_update)))
     run = _Epochs(cfg, log, manager, evaluate, start,
                   start + (cfg.algo.planned_steps(remaining, num_epochs, warmup) if remaining else 0), wall0,

@@ -356,6 +356,33 @@ def test_a_run_out_of_time_ends_after_that_epoch_with_an_evaluation_and_a_checkp
                                                 "perf/env_steps_per_s": 1.0, "eval/x": 2.5}]
 
 
+def test_a_run_also_evaluates_where_it_first_reaches_each_eval_at_step(tmp_path):
+    """``eval_at`` adds evaluations to ``eval_every``'s: at the first epoch that reaches each step."""
+    cfg = tiny_config(tmp_path, eval_every=50, eval_at=(25, 30, 72), checkpoint_every=10 ** 6)
+    manager, _ = training._checkpoints(cfg, tmp_path)
+    log = training.RunLog(tmp_path, ["perf/env_steps_per_s", "eval/x"], None)
+    epochs = training._Epochs(cfg, log, manager, evaluate=lambda params: {"eval/x": params},
+                              steps=0, total=100, wall0=0.0)
+    try:
+        for steps in range(10, 101, 10):
+            epochs.after(steps, {"perf/env_steps_per_s": 1.0}, float(steps), lambda: {"x": jnp.ones(2)})
+    finally:
+        epochs.close()
+    assert [r["env_steps"] for r in training.read_metrics(tmp_path) if "eval/x" in r] == [30, 50, 80, 100]
+
+
+@pytest.mark.parametrize("start, eval_at, expected", [
+    (0, (), 200),                          # eval_every=200 (checkpoint_every=400)
+    (0, (500_000,), 200),                  # beyond total_steps: no effect
+    (0, (50, 150, 400), 50),               # the first gap, from the start
+    (100, (50, 150, 400), 50),             # 100 -> 150 (50 is behind)
+    (150, (50, 150, 170, 400), 20),        # 170 -> 400's gap is longer than 150 -> 170
+])
+def test_ppo_epochs_are_no_longer_than_the_gaps_to_the_eval_at_steps_ahead(start, eval_at, expected):
+    cfg = tiny_config(None, total_steps=400, checkpoint_every=400, eval_every=200, eval_at=eval_at)
+    assert training._epoch_steps(cfg, start) == expected
+
+
 def test_an_existing_run_dir_is_never_overwritten(tiny_run):
     with pytest.raises(training.RunDirError, match="resume="):
         training.train(tiny_config(tiny_run))
@@ -393,6 +420,7 @@ def test_algorithm_settings_refuse_non_finite_and_out_of_range_values_naming_the
     ("eval_action_noise", float("nan"), "eval_action_noise must be finite"),
     ("eval_action_noise", float("inf"), "eval_action_noise must be finite"),
     ("max_minutes", -1.0, r"max_minutes must be >= 0 \(or null: no limit\)"),
+    ("eval_at", (500, 0), r"eval_at must hold env steps >= 1, got \[500, 0\]"),
     ("max_minutes", float("nan"), "max_minutes must be finite"),
 ])
 def test_training_settings_refuse_non_finite_and_negative_values_naming_them(setting, value, message):
