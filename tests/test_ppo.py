@@ -77,7 +77,9 @@ def runs(tmp_path_factory, compile_cache):
         training.train(driver_config(run_dir))
         first = training.read_metrics(run_dir)
         mp.setattr(ppo, "train_ppo", train_spy)
-        training.train(dataclasses.replace(driver_config(run_dir), resume=str(run_dir), run_dir=None, total_steps=400))
+        # eval_at (not a setting of the run: a resume may add it) at the resume's first epoch end
+        training.train(dataclasses.replace(driver_config(run_dir), resume=str(run_dir), run_dir=None, total_steps=400,
+                                           eval_at=(WARMUP + 320,)))
     return run_dir, first, seen, warmups
 
 
@@ -112,6 +114,8 @@ def test_resume_warm_starts_from_the_last_checkpoint_and_continues_the_log(runs)
     rows = training.read_metrics(run_dir)
     end = WARMUP + 240
     assert rows[:3] == first and [r["env_steps"] for r in rows[3:]] == [end + 80, end + 160]  # no second warm-up
+    # eval_every=120 falls due at neither; eval_at adds end + 80, the last epoch evaluates anyway
+    assert [r["env_steps"] for r in rows[3:] if f"eval/distance_m_{EPISODE}" in r] == [end + 80, end + 160]
     assert rows[3]["wall_s"] > first[-1]["wall_s"]
     assert sorted(int(p.name) for p in (run_dir / "checkpoints").iterdir()) == [end, end + 80, end + 160]
     assert seen["total_steps"] == 400 - end and seen["seed"] == end  # seed + env steps done
