@@ -546,6 +546,15 @@ def _check_time_left(cfg: TrainConfig, wall_s: float):
                           f"max_minutes (or max_minutes=null) to train on")
 
 
+def _ppo_epochs(cfg: TrainConfig, start: int, remaining: int, warmup: int) -> int:
+    """Brax epochs for ``remaining`` env steps after ``start`` (``warmup`` of them the
+    normalizer's): enough that none is longer than ``_epoch_steps``, at most one per update, and
+    no more than the updates fill, since each epoch runs the same whole number of updates."""
+    updates = math.ceil(max(remaining - warmup, 1) / cfg.algo.steps_per_update)
+    epochs = max(1, min(math.ceil(remaining / _epoch_steps(cfg, start)), updates))
+    return math.ceil(updates / math.ceil(updates / epochs))
+
+
 def _train_ppo(cfg: TrainConfig, run_dir: Path):
     """PPO through brax (``l2r_jax.ppo.train_ppo``): brax's epochs end where evaluation or a
     checkpoint is due (whole updates of ``algo.steps_per_update`` env steps).
@@ -571,8 +580,7 @@ def _train_ppo(cfg: TrainConfig, run_dir: Path):
                  resume_step)
     remaining = max(0, cfg.total_steps - start)
     warmup = cfg.algo.warmup_steps(cfg.num_envs, restoring=params is not None)
-    num_epochs = max(1, min(math.ceil(remaining / _epoch_steps(cfg, start)),
-                            math.ceil(max(remaining - warmup, 1) / cfg.algo.steps_per_update)))
+    num_epochs = _ppo_epochs(cfg, start, remaining, warmup)
     run = _Epochs(cfg, log, manager, evaluate, start,
                   start + (cfg.algo.planned_steps(remaining, num_epochs, warmup) if remaining else 0), wall0,
                   run_dir / BEST_POLICY)

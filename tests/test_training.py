@@ -14,7 +14,7 @@ import mujoco
 import numpy as np
 import pytest
 
-from l2r_jax import ddpg, normalizer, offpolicy, replay, system, training
+from l2r_jax import ddpg, normalizer, offpolicy, ppo, replay, system, training
 from l2r_jax.compat import XLA_CPU_FLAGS
 from l2r_jax.policy import load_policy, save_policy
 from l2r_jax.wrappers import SurvivalShaping, survival_shaped
@@ -381,6 +381,21 @@ def test_a_run_also_evaluates_where_it_first_reaches_each_eval_at_step(tmp_path)
 def test_ppo_epochs_are_no_longer_than_the_gaps_to_the_eval_at_steps_ahead(start, eval_at, expected):
     cfg = tiny_config(None, total_steps=400, checkpoint_every=400, eval_every=200, eval_at=eval_at)
     assert training._epoch_steps(cfg, start) == expected
+
+
+@pytest.mark.parametrize("num_envs, batch_size, num_minibatches, epochs, planned", [
+    (4096, 512, 32, 12, 8_273_920),  # the preset: 24 updates of 327,680, 12 epochs of 2 (16 of 2 would run 32)
+    (256, 64, 4, 16, 8_053_760),     # run J's: 1,558 updates of 5,120, 16 epochs of 98
+])
+def test_ppo_epochs_reach_each_budget_without_running_whole_epochs_past_the_total(num_envs, batch_size,
+                                                                                  num_minibatches, epochs, planned):
+    """8M env steps evaluated at the report's budgets (eval_at; epochs of at most 0.5M)."""
+    algo = dataclasses.replace(ppo.PRESETS["ppo"], batch_size=batch_size, num_minibatches=num_minibatches)
+    cfg = training.TrainConfig(algo=algo, num_envs=num_envs, total_steps=8_000_000, eval_every=8_000_000,
+                               checkpoint_every=8_000_000, eval_at=(500_000, 1_000_000, 2_000_000, 4_000_000))
+    warmup = algo.warmup_steps(num_envs)
+    assert training._ppo_epochs(cfg, 0, cfg.total_steps, warmup) == epochs
+    assert algo.planned_steps(cfg.total_steps, epochs, warmup) == planned
 
 
 def test_an_existing_run_dir_is_never_overwritten(tiny_run):
