@@ -30,11 +30,14 @@ from l2r_jax import normalizer as norm_lib
 from l2r_jax import parallel, replay
 from l2r_jax.checks import check_finite_floats
 from l2r_jax.transform import mirror_action, mirror_observation
+from l2r_jax.wrappers import SurvivalShapingSettings
 
 
 @dataclasses.dataclass(frozen=True)
-class OffPolicyConfig:
-    """Settings of the loop, common to DDPG and NAF. Steps count env steps of all envs."""
+class OffPolicyConfig(SurvivalShapingSettings):
+    """Settings of the loop, common to DDPG and NAF (and ``alive_bonus``, ``fall_penalty``:
+    the training env's ``l2r_jax.wrappers.SurvivalShapingSettings``). Steps count env steps of
+    all envs."""
 
     gamma: float = 0.995  # discount per (frame-skipped) env step
     replay_size: int = 100_000  # transitions
@@ -42,10 +45,6 @@ class OffPolicyConfig:
     updates_per_step: int = 1  # gradient updates per env step of all envs
     learning_starts: int = 1_000  # transitions in the buffer before updates start
     reward_scale: float = 1.0  # rewards (m) are multiplied by this before learning
-    # m added to the training reward for each env step not ended by a fall, and subtracted once at
-    # a fall (l2r_jax.wrappers.survival_shaped, on the training env only); 0, 0: the graded reward, as PPO's
-    alive_bonus: float = 0.0
-    fall_penalty: float = 0.0
     normalize_obs: bool = False  # running mean/std normalization of observations
     ou_theta: float = 0.15  # Ornstein-Uhlenbeck noise, one state per env
     ou_mu: float = 0.0
@@ -70,8 +69,8 @@ class OffPolicyConfig:
             raise ValueError(f"algo.reward_scale must be > 0, got {self.reward_scale}")
         if not 0.0 <= self.ou_theta <= 1.0:
             raise ValueError(f"algo.ou_theta must be in [0, 1], got {self.ou_theta}")
-        for name in ("learning_starts", "ou_sigma", "param_noise_std", "param_noise_target", "alive_bonus",
-                     "fall_penalty"):
+        self.check_survival_shaping()
+        for name in ("learning_starts", "ou_sigma", "param_noise_std", "param_noise_target"):
             if getattr(self, name) < 0:
                 raise ValueError(f"algo.{name} must be >= 0, got {getattr(self, name)}")
 

@@ -46,7 +46,7 @@ from brax.envs.base import Env, State, Wrapper
 
 from l2r_jax.checks import check_finite_floats
 from l2r_jax.compat import install_jax_shims_for_brax
-from l2r_jax.wrappers import survival_shaped
+from l2r_jax.wrappers import SurvivalShapingSettings, survival_shaped
 
 ACTIVATIONS = ("swish", "relu", "tanh")  # those l2r_jax.policy runs; brax's default is swish
 _STATS = ("episode_metrics", "episode_done")
@@ -54,7 +54,7 @@ LOSSES = ("policy_loss", "v_loss", "entropy_loss", "total_loss", "kl_mean")  # b
 
 
 @dataclasses.dataclass(frozen=True)
-class PPOConfig:
+class PPOConfig(SurvivalShapingSettings):
     """PPO hyperparameters, named after brax's ``ppo.train`` arguments where they have one.
 
     One update ("training step" in brax) collects ``batch_size * num_minibatches`` sequences of
@@ -83,11 +83,6 @@ class PPOConfig:
     # from raw observations to the statistics of its first unroll (train_ppo)
     normalizer_warmup: int = 0
     reward_scale: float = 1.0  # brax reward_scaling: rewards (m) are multiplied by this in the loss
-    # m added to the training reward for each env step not ended by a fall, and subtracted once
-    # at a fall (l2r_jax.wrappers.SurvivalShaping); 0, 0: the graded reward. Evaluation always
-    # measures distance.
-    alive_bonus: float = 0.0
-    fall_penalty: float = 0.0
     max_grad_norm: float = 0.0  # global gradient-norm clipping; 0: none
     vf_loss_coefficient: float = 0.5
     normalize_advantage: bool = True
@@ -108,8 +103,8 @@ class PPOConfig:
         for name in ("learning_rate", "clipping_epsilon", "reward_scale"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"algo.{name} must be > 0, got {getattr(self, name)}")
-        for name in ("entropy_cost", "max_grad_norm", "vf_loss_coefficient", "alive_bonus",
-                     "fall_penalty"):
+        self.check_survival_shaping()
+        for name in ("entropy_cost", "max_grad_norm", "vf_loss_coefficient"):
             if not getattr(self, name) >= 0:
                 raise ValueError(f"algo.{name} must be >= 0, got {getattr(self, name)}")
         for name in ("unroll_length", "batch_size", "num_minibatches", "num_updates_per_batch"):

@@ -10,6 +10,8 @@ episode ended returns the new episode's ``obs`` and the finished one's ``reward`
 
 from __future__ import annotations
 
+import dataclasses
+
 import jax
 import jax.numpy as jnp
 from brax.envs.base import Env, State, Wrapper
@@ -115,6 +117,22 @@ class SurvivalShaping(Wrapper):
         fell = nxt.done * (1.0 - nxt.info["truncation"])
         shaping = self.alive_bonus * (1.0 - fell) - self.fall_penalty * fell
         return nxt.replace(reward=nxt.reward + shaping, metrics={**nxt.metrics, "reward/shaping": shaping})
+
+
+@dataclasses.dataclass(frozen=True)
+class SurvivalShapingSettings:
+    """``SurvivalShaping``'s settings, shared by the PPO, DDPG and NAF configs (their
+    ``algo.alive_bonus``, ``algo.fall_penalty``): m added to the training reward for each env step
+    not ended by a fall, and subtracted once at a fall; 0, 0: the graded reward. Evaluation
+    always measures distance."""
+
+    alive_bonus: float = 0.0
+    fall_penalty: float = 0.0
+
+    def check_survival_shaping(self):
+        for name in ("alive_bonus", "fall_penalty"):
+            if not getattr(self, name) >= 0:
+                raise ValueError(f"algo.{name} must be >= 0, got {getattr(self, name)}")
 
 
 def survival_shaped(env: Env, alive_bonus: float = 0.0, fall_penalty: float = 0.0) -> Env:
