@@ -19,7 +19,7 @@ import argparse
 import json
 from pathlib import Path
 
-from train_curves import evaluations, train_run
+from train_curves import evaluations, train, train_run
 
 BUDGETS = (500_000, 1_000_000, 2_000_000, 4_000_000, 8_000_000)
 # The six presets, and ppo with updates of 5,120 env steps (the PPO run that learned, on a CPU:
@@ -69,7 +69,7 @@ def main():
     results = {}
     for overrides in args.run or RUNS:
         settings = dict(total_steps=max(args.budgets), eval_every=args.eval_every or max(args.budgets),
-                        eval_at="[" + ",".join(map(str, sorted(args.budgets))) + "]",
+                        eval_at=train._override_value(sorted(args.budgets)),
                         checkpoint_every=max(args.budgets), eval_episode_steps="[500,1000]")
         if args.max_minutes is not None:
             settings["max_minutes"] = args.max_minutes
