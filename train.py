@@ -125,6 +125,9 @@ def main(cfg: DictConfig) -> None:
         run_dir = training.train(train_cfg)
     except (training.RunDirError, training.TrainingDiverged) as e:
         sys.exit(f"train.py: {e}")
+    except training.TrainingInterrupted as e:
+        print(f"train.py: {e}", file=sys.stderr)
+        sys.exit(128 + e.signum)  # the shell's status of a process the signal ended
     print(f"run_dir: {run_dir}")
 
 

@@ -10,16 +10,21 @@ envs). A budget's cell is the first evaluation at or after it (epochs end on who
 a few % later for PPO): 500-step
 distance (m) / steps survived, 1000-step distance, and the training wall time (s, compiling
 included). The report's numbers (its own runs, days of OpenSim) are printed beside them.
-``--out/results.json`` holds the cells.
+``--out/results.json`` holds the cells. SIGINT or SIGTERM (``timeout``) stops the run in
+flight after its epoch, checkpoint and policy files (``resume=<its run dir>`` continues it),
+prints its row so far and exits with 128 + the signal's number; later runs do not start.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import sys
 from pathlib import Path
 
 from train_curves import evaluations, train, train_run
+
+from l2r_jax import training
 
 BUDGETS = (500_000, 1_000_000, 2_000_000, 4_000_000, 8_000_000)
 # The six presets, and ppo with updates of 5,120 env steps (the PPO run that learned, on a CPU:
@@ -73,9 +78,17 @@ def main():
                         checkpoint_every=max(args.budgets), eval_episode_steps="[500,1000]")
         if args.max_minutes is not None:
             settings["max_minutes"] = args.max_minutes
-        results[overrides] = cells(train_run(overrides, args.out, **settings), args.budgets)
+        stopped = None
+        try:
+            run_dir = train_run(overrides, args.out, **settings)
+        except training.TrainingInterrupted as e:
+            run_dir, stopped = e.run_dir, e
+        results[overrides] = cells(run_dir, args.budgets)
         (args.out / "results.json").write_text(json.dumps(results, indent=2))
         print(f"| {overrides} | " + " | ".join(fmt(c) for c in results[overrides]) + " |", flush=True)
+        if stopped is not None:
+            print(f"report_table.py: {stopped}", file=sys.stderr)
+            sys.exit(128 + stopped.signum)
 
 
 if __name__ == "__main__":

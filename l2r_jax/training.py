@@ -28,6 +28,7 @@ import dataclasses
 import enum
 import json
 import math
+import signal
 import time
 from pathlib import Path
 from typing import Any
@@ -39,6 +40,7 @@ import numpy as np
 from l2r_jax import ddpg, naf, offpolicy, parallel, ppo
 from l2r_jax.checks import check_finite_floats
 from l2r_jax.evaluate import EPISODE_STEPS, eval_metric_names, make_evaluate
+from l2r_jax.interrupt import StopOnSignal
 from l2r_jax.system import append_system_record
 from l2r_jax.task import MATMUL_PRECISIONS, check_matmul_precision
 from l2r_jax.transform import OBS_LAYOUTS
@@ -56,6 +58,17 @@ class RunDirError(ValueError):
 
 class TrainingDiverged(RuntimeError):
     """A loss or an evaluation went non-finite: the run stops before checkpointing it."""
+
+
+class TrainingInterrupted(RuntimeError):
+    """The run stopped on a signal (``l2r_jax.interrupt``) before ``total_steps``, after its
+    evaluation, checkpoint and policy files: ``resume=run_dir`` continues it."""
+
+    def __init__(self, run_dir: Path, steps: int, signum: int):
+        self.run_dir, self.steps, self.signum = run_dir, steps, signum
+        name = signal.Signals(signum).name
+        super().__init__(f"stopped by {name} at {steps:,} env steps, after its checkpoint and policy files; "
+                         f"resume={run_dir} continues it")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -410,11 +423,12 @@ def _restore(manager, steps: int, init):
 class _Epochs:
     """What happens after each epoch, for every algorithm: the metrics row, evaluation and
     checkpoint when due, the best policy (to ``best_path``, if given), the progress bar, the
-    time limit."""
+    time limit and a stop asked for by a signal (``stop``)."""
 
     def __init__(self, cfg: TrainConfig, log: RunLog, manager, evaluate, steps: int, total: int, wall0: float,
-                 best_path: Path | None = None):
+                 best_path: Path | None = None, stop: StopOnSignal | None = None):
         self.cfg, self.log, self.manager, self.evaluate = cfg, log, manager, evaluate
+        self.stop = stop or StopOnSignal(enabled=False)
         self.steps, self.total = steps, total
         self.best_path = best_path if _leader() else None
         self.best = _best_so_far(self.best_path)
@@ -428,11 +442,11 @@ class _Epochs:
     def after(self, steps: int, row: dict[str, float], eval_params, checkpoint, export=None) -> bool:
         """Log the epoch that reached ``steps``; ``checkpoint()`` is the tree to save when due,
         ``export(path, info)`` writes the current policy file. Returns whether the run is over
-        (steps reached, or out of time)."""
+        (steps reached, out of time, or a stop asked for)."""
         cfg, before, self.steps = self.cfg, self.steps, steps
         wall = time.perf_counter() - self.t_start
         out_of_time = cfg.max_minutes is not None and wall >= 60 * cfg.max_minutes
-        last = self.done() or out_of_time
+        last = self.done() or out_of_time or self.stop.requested
         evaluated = _eval_due(cfg, before, steps) or last
         if evaluated:
             row = {**row, **{k: float(v) for k, v in jax.device_get(self.evaluate(eval_params)).items()}}
@@ -476,15 +490,20 @@ def train(cfg: TrainConfig) -> Path:
     parallel.initialize(cfg.distributed)
     name = algorithm_name(cfg.algo)
     run_dir = prepare_run_dir(cfg, name)
-    with jax.default_matmul_precision(MATMUL_PRECISIONS[cfg.network_precision]):  # traced in here
-        (_train_ppo if name == "ppo" else _train_offpolicy)(cfg, run_dir)
+    # A signal stops every process of a run only where there is one (the others would wait for it).
+    with StopOnSignal(enabled=jax.process_count() == 1) as stop, \
+            jax.default_matmul_precision(MATMUL_PRECISIONS[cfg.network_precision]):  # traced in here
+        steps = (_train_ppo if name == "ppo" else _train_offpolicy)(cfg, run_dir, stop)
     if _leader():
         plot_learning_curve(run_dir)
+    if stop.requested and steps < cfg.total_steps:
+        raise TrainingInterrupted(run_dir, steps, stop.signum)
     return run_dir
 
 
-def _train_offpolicy(cfg: TrainConfig, run_dir: Path):
-    """DDPG or NAF: ``steps_per_epoch`` batched env steps per jitted call; exact resume."""
+def _train_offpolicy(cfg: TrainConfig, run_dir: Path, stop: StopOnSignal) -> int:
+    """DDPG or NAF: ``steps_per_epoch`` batched env steps per jitted call; exact resume. Returns
+    the env steps reached."""
     env = survival_shaped(_env(cfg, auto_reset=True), cfg.algo.alive_bonus, cfg.algo.fall_penalty)
     eval_env = _env(cfg, auto_reset=False)
     mesh = parallel.make_mesh(cfg.devices())
@@ -516,7 +535,7 @@ def _train_offpolicy(cfg: TrainConfig, run_dir: Path):
                            *eval_metric_names(cfg.eval_episode_steps)], resume_step)
     total = math.ceil(cfg.total_steps / cfg.steps_per_call) * cfg.steps_per_call
     run = _Epochs(cfg, log, manager, evaluate, int(one(state.env_steps)), total, float(ckpt["wall_s"]),
-                  run_dir / BEST_POLICY)
+                  run_dir / BEST_POLICY, stop)
     export = lambda path, info: export_policy(path, cfg, agent, one(state.agent), one(state.normalizer), info)
     try:
         over = run.done()
@@ -535,6 +554,7 @@ def _train_offpolicy(cfg: TrainConfig, run_dir: Path):
         run.close()
     if _leader():
         export(run_dir / "policy.npz", _export_info(run_dir, run.steps))
+    return run.steps
 
 
 def _check_time_left(cfg: TrainConfig, wall_s: float):
@@ -555,14 +575,15 @@ def _ppo_epochs(cfg: TrainConfig, start: int, remaining: int, warmup: int) -> in
     return math.ceil(updates / math.ceil(updates / epochs))
 
 
-def _train_ppo(cfg: TrainConfig, run_dir: Path):
+def _train_ppo(cfg: TrainConfig, run_dir: Path, stop: StopOnSignal) -> int:
     """PPO through brax (``l2r_jax.ppo.train_ppo``): brax's epochs end where evaluation or a
     checkpoint is due (whole updates of ``algo.steps_per_update`` env steps).
 
     Checkpoints hold the networks and the observation normalizer (brax 0.14.2 restores nothing
     else), so ``resume`` is a warm start from the last checkpoint: the step count, wall time and
     metrics continue, Adam's moments and the envs start afresh and the keys come from
-    ``seed + env steps``; the continued run is not identical to an uninterrupted one.
+    ``seed + env steps``; the continued run is not identical to an uninterrupted one. Returns
+    the env steps reached.
     """
     env, eval_env = _env(cfg, auto_reset=True), _env(cfg, auto_reset=False)
     act = ppo.make_act(cfg.algo, env.observation_size, env.action_size)
@@ -583,7 +604,7 @@ def _train_ppo(cfg: TrainConfig, run_dir: Path):
     num_epochs = _ppo_epochs(cfg, start, remaining, warmup)
     run = _Epochs(cfg, log, manager, evaluate, start,
                   start + (cfg.algo.planned_steps(remaining, num_epochs, warmup) if remaining else 0), wall0,
-                  run_dir / BEST_POLICY)
+                  run_dir / BEST_POLICY, stop)
     export = lambda params: lambda path, info: ppo.export_ppo_policy(path, params, cfg.algo, _jsonable(cfg.env),
                                                                        cfg.env.obs, info=info)
 
@@ -599,6 +620,7 @@ def _train_ppo(cfg: TrainConfig, run_dir: Path):
     finally:
         run.close()
     export(params)(run_dir / "policy.npz", _export_info(run_dir, run.steps))
+    return run.steps
 
 
 def _progress(cfg: TrainConfig, total: int, done: int):

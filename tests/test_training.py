@@ -16,6 +16,7 @@ import pytest
 
 from l2r_jax import ddpg, normalizer, offpolicy, ppo, replay, system, training
 from l2r_jax.compat import XLA_CPU_FLAGS
+from l2r_jax.interrupt import StopOnSignal
 from l2r_jax.policy import load_policy, save_policy
 from l2r_jax.wrappers import SurvivalShaping, survival_shaped
 
@@ -356,6 +357,23 @@ def test_a_run_out_of_time_ends_after_that_epoch_with_an_evaluation_and_a_checkp
                                                 "perf/env_steps_per_s": 1.0, "eval/x": 2.5}]
 
 
+def test_a_stop_asked_for_by_a_signal_ends_the_run_after_that_epoch_with_an_evaluation_and_a_checkpoint(tmp_path):
+    cfg = tiny_config(tmp_path)
+    manager, _ = training._checkpoints(cfg, tmp_path)
+    log = training.RunLog(tmp_path, ["perf/env_steps_per_s", "eval/x"], None)
+    stop = StopOnSignal(enabled=False)
+    epochs = training._Epochs(cfg, log, manager, evaluate=lambda params: {"eval/x": params},
+                              steps=0, total=400, wall0=0.0, stop=stop)
+    try:
+        assert not epochs.after(40, {"perf/env_steps_per_s": 1.0}, 2.5, lambda: {"x": jnp.ones(2)})
+        stop.signum = signal.SIGTERM
+        assert epochs.after(80, {"perf/env_steps_per_s": 1.0}, 3.5, lambda: {"x": jnp.ones(2)})  # over
+        assert manager.all_steps() == [40, 80]
+    finally:
+        epochs.close()
+    assert [r.get("eval/x") for r in training.read_metrics(tmp_path)] == [None, 3.5]
+
+
 def test_a_run_also_evaluates_where_it_first_reaches_each_eval_at_step(tmp_path):
     """``eval_at`` adds evaluations to ``eval_every``'s: at the first epoch that reaches each step."""
     cfg = tiny_config(tmp_path, eval_every=50, eval_at=(25, 30, 72), checkpoint_every=10 ** 6)
@@ -536,7 +554,7 @@ def test_ddpg_runs_from_before_the_survival_and_noise_spread_settings_resume_as_
 def test_the_networks_are_traced_at_network_precision(tmp_path, monkeypatch, precision, jax_setting):
     seen = []
     monkeypatch.setattr(training, "_train_offpolicy",
-                        lambda cfg, run_dir: seen.append(jax.config.jax_default_matmul_precision))
+                        lambda cfg, run_dir, stop: seen.append(jax.config.jax_default_matmul_precision) or 0)
     monkeypatch.setattr(training, "plot_learning_curve", lambda run_dir: None)
     training.train(tiny_config(tmp_path, network_precision=precision))
     assert seen == [jax_setting]
@@ -571,6 +589,29 @@ def test_resume_after_a_kill_gives_the_same_run(tiny_run, tmp_path, cache_env):
         for key in a.files:
             if key != "meta":
                 np.testing.assert_array_equal(a[key], b[key], err_msg=f"{name}: {key}")
+
+
+def test_sigterm_stops_train_py_after_a_checkpoint_and_the_policy_files(tmp_path, cache_env):
+    """``timeout`` or a scheduler's SIGTERM mid-run: train.py ends the epoch in flight, evaluates,
+    checkpoints, writes policy.npz and the curve, and exits with 128 + 15, naming the resume."""
+    run_dir = tmp_path / "stopped"
+    proc = subprocess.Popen([sys.executable, "train.py", *TINY_CLI, "total_steps=400000", f"run_dir={run_dir}"],
+                            cwd=ROOT, env=cache_env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    deadline = time.time() + 600
+    while not (run_dir / "checkpoints" / "80").is_dir():
+        assert proc.poll() is None, proc.stderr.read()[-2000:]
+        assert time.time() < deadline
+        time.sleep(0.05)
+    proc.send_signal(signal.SIGTERM)
+    err = proc.communicate(timeout=600)[1]
+    assert proc.returncode == 128 + signal.SIGTERM, err[-2000:]
+    assert f"resume={run_dir} continues it" in err
+    last = training.read_metrics(run_dir)[-1]
+    steps = int(last["env_steps"])
+    assert 80 < steps < 400000 and "eval/distance_m_20" in last
+    assert max(int(p.name) for p in (run_dir / "checkpoints").iterdir()) == steps
+    assert load_policy(run_dir / "policy.npz").info["env_steps"] == steps
+    assert (run_dir / "learning_curve.png").is_file()
 
 
 # -- train.py --------------------------------------------------------------------------------------

@@ -1,0 +1,33 @@
+"""A clean stop on a signal: the first SIGINT or SIGTERM is a request, a second one acts as usual."""
+
+import signal
+
+import pytest
+
+from l2r_jax.interrupt import SIGNALS, StopOnSignal
+
+
+def test_the_first_signal_asks_for_a_stop_and_the_process_goes_on(capsys):
+    before = {s: signal.getsignal(s) for s in SIGNALS}
+    with StopOnSignal() as stop:
+        assert not stop.requested
+        signal.raise_signal(signal.SIGTERM)
+        assert stop.signum == signal.SIGTERM
+    assert {s: signal.getsignal(s) for s in SIGNALS} == before  # handlers back on exit
+    assert "SIGTERM: stopping after this epoch" in capsys.readouterr().err
+
+
+def test_a_second_signal_acts_as_without_the_handler():
+    with StopOnSignal() as stop:
+        signal.raise_signal(signal.SIGINT)
+        assert stop.signum == signal.SIGINT
+        with pytest.raises(KeyboardInterrupt):  # Python's own SIGINT handler, back in place
+            signal.raise_signal(signal.SIGINT)
+    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
+
+
+def test_disabled_it_installs_nothing():
+    before = {s: signal.getsignal(s) for s in SIGNALS}
+    with StopOnSignal(enabled=False) as stop:
+        assert {s: signal.getsignal(s) for s in SIGNALS} == before
+    assert not stop.requested
