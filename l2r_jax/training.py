@@ -18,6 +18,10 @@ epochs of whole updates, see ``_train_ppo``), and around them, the same for ever
   the longest evaluation episodes (1000 control steps by default), rewritten whenever an
   evaluation beats it (off-policy learning curves peak and fall back: README, Training).
 
+A run ends at ``total_steps``, after ``max_minutes``, or, on a first SIGINT or SIGTERM
+(``l2r_jax.interrupt``), after the epoch in flight, each time with an evaluation, a checkpoint and
+``policy.npz``; when a signal cut it short, ``train`` then raises ``TrainingInterrupted``.
+
 Steps count env steps of all envs (transitions), as the report does.
 """
 
