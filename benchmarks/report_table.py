@@ -10,7 +10,8 @@ envs). A budget's cell is the first evaluation at or after it (epochs end on who
 a few % later for PPO): 500-step
 distance (m) / steps survived, 1000-step distance, and the training wall time (s, compiling
 included). The report's numbers (its own runs, days of OpenSim) are printed beside them.
-``--out/results.json`` holds the cells. SIGINT or SIGTERM (``timeout``) stops the run in
+``--out/results.json`` holds the cells. ``--tabulate RUN_DIR...`` trains nothing and prints the
+rows of finished run dirs (one resumed with ``train.py resume=...``, say), named by the dirs. SIGINT or SIGTERM (``timeout``) stops the run in
 flight after its epoch, checkpoint and policy files (``resume=<its run dir>`` continues it),
 prints its row so far and exits with 128 + the signal's number; later runs do not start.
 """
@@ -63,6 +64,7 @@ def main():
     p.add_argument("--budgets", type=int, nargs="+", default=list(BUDGETS))
     p.add_argument("--eval-every", type=int, default=500_000, help="env steps; 0: evaluate at the budgets only")
     p.add_argument("--max-minutes", type=float, default=None, help="stop each run after this much wall time")
+    p.add_argument("--tabulate", type=Path, nargs="+", metavar="RUN_DIR", help="print these run dirs' rows; no training")
     args = p.parse_args()
     if args.eval_every < 0 or min(args.budgets) < 1:
         p.error("--eval-every must be >= 0 and --budgets >= 1")
@@ -72,6 +74,14 @@ def main():
     for name, numbers in REPORT.items():
         print(f"| report: {name} | " + " | ".join(str(numbers.get(b, "")) for b in args.budgets) + " |")
     results = {}
+    for run_dir in args.tabulate or ():
+        if not (run_dir / "metrics.csv").is_file():
+            p.error(f"--tabulate: {run_dir} has no metrics.csv (not a run dir)")
+        results[run_dir.name] = cells(run_dir, args.budgets)
+        print(f"| {run_dir.name} | " + " | ".join(fmt(c) for c in results[run_dir.name]) + " |")
+    if args.tabulate:
+        (args.out / "results.json").write_text(json.dumps(results, indent=2))
+        return
     for overrides in args.run or RUNS:
         settings = dict(total_steps=max(args.budgets), eval_every=args.eval_every or max(args.budgets),
                         eval_at=train._override_value(sorted(args.budgets)),
