@@ -10,10 +10,11 @@ envs). A budget's cell is the first evaluation at or after it (epochs end on who
 a few % later for PPO): 500-step
 distance (m) / steps survived, 1000-step distance, and the training wall time (s, compiling
 included). The report's numbers (its own runs, days of OpenSim) are printed beside them.
-``--out/results.json`` holds the cells. ``--tabulate RUN_DIR...`` trains nothing and prints the
-rows of finished run dirs (one resumed with ``train.py resume=...``, say), named by the dirs. SIGINT or SIGTERM (``timeout``) stops the run in
-flight after its epoch, checkpoint and policy files (``resume=<its run dir>`` continues it),
-prints its row so far and exits with 128 + the signal's number; later runs do not start.
+``--out/results.json`` holds the cells. ``--tabulate RUN_DIR...`` trains nothing and prints the rows
+of finished run dirs (one resumed with ``train.py resume=...``, say), named by the dirs. SIGINT or
+SIGTERM (``timeout``) stops the run in flight after its epoch, checkpoint and policy files
+(``resume=<its run dir>`` continues it), prints its row so far and exits with 128 + the signal's
+number; later runs do not start.
 """
 
 from __future__ import annotations
@@ -68,6 +69,13 @@ def main():
     args = p.parse_args()
     if args.eval_every < 0 or min(args.budgets) < 1:
         p.error("--eval-every must be >= 0 and --budgets >= 1")
+    if args.tabulate and args.run:
+        p.error("--tabulate prints finished runs and trains nothing: leave out --run")
+    for run_dir in args.tabulate or ():
+        if not (run_dir / "metrics.csv").is_file():
+            p.error(f"--tabulate: {run_dir} has no metrics.csv (not a run dir)")
+    if args.tabulate and len({d.name for d in args.tabulate}) < len(args.tabulate):
+        p.error("--tabulate: run dirs of the same name would share a row's name")
     args.out.mkdir(parents=True, exist_ok=True)
     header = " | ".join(f"{b / 1e6:g}M" for b in args.budgets)
     print(f"| run | {header} |\n|---|{'---|' * len(args.budgets)}")
@@ -75,8 +83,6 @@ def main():
         print(f"| report: {name} | " + " | ".join(str(numbers.get(b, "")) for b in args.budgets) + " |")
     results = {}
     for run_dir in args.tabulate or ():
-        if not (run_dir / "metrics.csv").is_file():
-            p.error(f"--tabulate: {run_dir} has no metrics.csv (not a run dir)")
         results[run_dir.name] = cells(run_dir, args.budgets)
         print(f"| {run_dir.name} | " + " | ".join(fmt(c) for c in results[run_dir.name]) + " |")
     if args.tabulate:
