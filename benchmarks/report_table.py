@@ -82,11 +82,16 @@ def main():
     for name, numbers in REPORT.items():
         print(f"| report: {name} | " + " | ".join(str(numbers.get(b, "")) for b in args.budgets) + " |")
     results = {}
-    for run_dir in args.tabulate or ():
-        results[run_dir.name] = cells(run_dir, args.budgets)
-        print(f"| {run_dir.name} | " + " | ".join(fmt(c) for c in results[run_dir.name]) + " |")
-    if args.tabulate:
+
+    def record(label: str, run_dir: Path):
+        """The run's cells into ``results.json``, and its row."""
+        results[label] = cells(run_dir, args.budgets)
         (args.out / "results.json").write_text(json.dumps(results, indent=2))
+        print(f"| {label} | " + " | ".join(fmt(c) for c in results[label]) + " |", flush=True)
+
+    for run_dir in args.tabulate or ():
+        record(run_dir.name, run_dir)
+    if args.tabulate:
         return
     for overrides in args.run or RUNS:
         settings = dict(total_steps=max(args.budgets), eval_every=args.eval_every or max(args.budgets),
@@ -99,9 +104,7 @@ def main():
             run_dir = train_run(overrides, args.out, **settings)
         except training.TrainingInterrupted as e:
             run_dir, stopped = e.run_dir, e
-        results[overrides] = cells(run_dir, args.budgets)
-        (args.out / "results.json").write_text(json.dumps(results, indent=2))
-        print(f"| {overrides} | " + " | ".join(fmt(c) for c in results[overrides]) + " |", flush=True)
+        record(overrides, run_dir)
         if stopped is not None:
             print(f"report_table.py: {stopped}", file=sys.stderr)
             sys.exit(128 + stopped.signum)
