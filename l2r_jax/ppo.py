@@ -148,20 +148,24 @@ PRESETS = {
     # 2048 transitions per update. "Batch 64" is the paper's minibatch of 64 transitions: brax's
     # minibatch is batch_size sequences of unroll_length, so 4 x 16; 32 of them = 2048.
     "ppo_report": PPOConfig(),
-    # Thousands of envs (e.g. 4096; num_envs must divide 512 * 32): MuJoCo Playground's locomotion
-    # PPO (unroll 20, 32 minibatches, 4 epochs, Adam 3e-4, grad clip 1, obs normalization,
-    # 4 x 128 policy, 5 x 256 value, swish) with gamma 0.99 (0.97 there: 10 ms steps want a
-    # longer horizon) and reward scale 10 (per-step progress is ~1 cm), as our DDPG; then, from
-    # CPU runs (README, Training): a normalizer warm-up of 100 steps per env (without it the first
-    # updates' KL reached 744 and the value loss 1e6), an alive bonus of 0.02 m per step (without
-    # it PPO learns to dive: +0.2 m in 60 steps) and no entropy bonus (1e-2 there). With
-    # algo.batch_size=64 algo.num_minibatches=4 (updates of 5,120 env steps) at 256 envs this ran
-    # 28.9 m in 1000-step episodes after 4.6M env steps on a 2-core CPU (README, "PPO runs"); these
-    # updates of 327,680 env steps are not yet measured with the warm-up and bonus.
+    # Thousands of envs (e.g. 4096; num_envs must divide 256 * 16 = 4096 sequences per update:
+    # for 16,384 envs add algo.batch_size=1024): MuJoCo Playground's locomotion PPO (unroll 20,
+    # 4 epochs, Adam 3e-4, grad clip 1, obs normalization, 4 x 128 policy, 5 x 256 value, swish)
+    # with gamma 0.99 (0.97 there: 10 ms steps want a longer horizon) and reward scale 10
+    # (per-step progress is ~1 cm), as our DDPG; then, from CPU runs (README, Training): a
+    # normalizer warm-up of 100 steps per env (without it the first updates' KL reached 744 and
+    # the value loss 1e6), an alive bonus of 0.02 m per step (without it PPO learns to dive:
+    # +0.2 m in 60 steps) and no entropy bonus (1e-2 there). Updates of 81,920 env steps (16
+    # minibatches of 256 sequences): Playground's 512 x 32 (327,680) did not learn in 10.9M env
+    # steps (33 updates) at 4,096 envs on an H200; at 81,920 training episodes ran 11.2 m (3.7 m
+    # in a test) after 24.5M env steps (300 updates) on an H100, beside a run of 128 x 32, which
+    # ran less far (README, "PPO on one GPU"). With algo.batch_size=64 algo.num_minibatches=4
+    # (updates of 5,120 env steps) at 256 envs it passed 10 m in 1000-step test episodes after
+    # 261-549 s of training on one H100 (seeds 0-3; README).
     "ppo": PPOConfig(
         policy_hidden=(128, 128, 128, 128), value_hidden=(256, 256, 256, 256, 256), activation="swish",
         gamma=0.99, gae_lambda=0.95, learning_rate=3e-4, entropy_cost=0.0, clipping_epsilon=0.2, unroll_length=20,
-        batch_size=512, num_minibatches=32, num_updates_per_batch=4, normalize_obs=True, normalizer_warmup=100,
+        batch_size=256, num_minibatches=16, num_updates_per_batch=4, normalize_obs=True, normalizer_warmup=100,
         reward_scale=10.0, alive_bonus=0.02, max_grad_norm=1.0),
 }
 

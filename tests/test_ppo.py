@@ -185,8 +185,8 @@ def test_presets():
     assert (report.policy_hidden, report.value_hidden, report.gamma, report.gae_lambda) == ((64, 64), (64, 64), 0.99,
                                                                                            0.95)
     assert report.batch_size * report.unroll_length == 64 and report.steps_per_update == 2048
-    assert (big.unroll_length, big.num_minibatches, big.num_updates_per_batch, big.entropy_cost) == (20, 32, 4, 0.0)
-    assert all(big.sequences_per_update % n == 0 for n in (1024, 2048, 4096, 8192))
+    assert (big.unroll_length, big.num_minibatches, big.num_updates_per_batch, big.entropy_cost) == (20, 16, 4, 0.0)
+    assert big.steps_per_update == 81_920 and all(big.sequences_per_update % n == 0 for n in (1024, 2048, 4096))
     assert (report.normalizer_warmup, big.normalizer_warmup, report.alive_bonus, big.alive_bonus) == (0, 100, 0, 0.02)
     with pytest.raises(ValueError, match="algo.normalizer_warmup .* 0 without algo.normalize_obs"):
         dataclasses.replace(big, normalize_obs=False)

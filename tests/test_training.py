@@ -402,7 +402,8 @@ def test_ppo_epochs_are_no_longer_than_the_gaps_to_the_eval_at_steps_ahead(start
 
 
 @pytest.mark.parametrize("num_envs, batch_size, num_minibatches, epochs, planned", [
-    (4096, 512, 32, 12, 8_273_920),  # the preset: 24 updates of 327,680, 12 epochs of 2 (16 of 2 would run 32)
+    (4096, 256, 16, 16, 8_273_920),  # the preset: 96 updates of 81,920, 16 epochs of 6
+    (4096, 512, 32, 12, 8_273_920),  # Playground's 512 x 32: 24 updates of 327,680, 12 epochs of 2 (16 of 2 run 32)
     (256, 64, 4, 16, 8_053_760),     # run J's: 1,558 updates of 5,120, 16 epochs of 98
 ])
 def test_ppo_epochs_reach_each_budget_without_running_whole_epochs_past_the_total(num_envs, batch_size,
