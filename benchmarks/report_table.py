@@ -29,10 +29,14 @@ from train_curves import evaluations, train, train_run
 from l2r_jax import training
 
 BUDGETS = (500_000, 1_000_000, 2_000_000, 4_000_000, 8_000_000)
-# The six presets, and ppo with updates of 5,120 env steps (the PPO run that learned, on a CPU:
-# README, Training). ppo_report's num_envs must divide its 128 sequences per update.
+# The six presets, then the settings at 256 envs that beat the report at every budget on one H100
+# (README, "The report's table on one H100"). ppo_report's num_envs must divide its 128 sequences
+# per update.
 RUNS = ("algo=ddpg_report num_envs=1024", "algo=ddpg num_envs=1024", "algo=naf_report num_envs=1024",
         "algo=naf num_envs=1024", "algo=ppo_report num_envs=128", "algo=ppo num_envs=4096",
+        "algo=ddpg num_envs=256 algo.updates_per_step=8 algo.twin_critics=true algo.alive_bonus=0.02 "
+        "algo.ou_sigma_spread=true",
+        "algo=naf num_envs=256 algo.updates_per_step=8",
         "algo=ppo num_envs=256 algo.batch_size=64 algo.num_minibatches=4")
 REPORT = {  # 500-step test episodes, m, by env steps ("<0": below zero)
     "DDPG (state transform)": dict(zip(BUDGETS, (0.37, 2.84, 4.93, 7.34))),

@@ -60,3 +60,11 @@ def test_bad_arguments_are_refused_before_anything_is_written(tmp_path, tabulate
     assert message in err
     assert "| run |" not in out  # no table begun
     assert not (tmp_path / "out").exists()
+
+
+def test_the_default_runs_are_valid_train_commands(monkeypatch):
+    """Each of RUNS (report_table.py without --run) composes into a TrainConfig that train.py accepts."""
+    monkeypatch.syspath_prepend(str(ROOT / "benchmarks"))
+    report_table, train = importlib.import_module("report_table"), importlib.import_module("train")
+    algos = {train.compose(run.split()).algo.__class__.__name__ for run in report_table.RUNS}
+    assert algos == {"DDPGConfig", "NAFConfig", "PPOConfig"}
