@@ -1,4 +1,4 @@
-"""benchmarks/report_table.py --tabulate: the report's table from run dirs, without training."""
+"""benchmarks/report_table.py: --tabulate's table from run dirs (no training), and its default runs."""
 
 import importlib
 import json
@@ -6,6 +6,8 @@ import sys
 from pathlib import Path
 
 import pytest
+
+from l2r_jax import ddpg, naf, ppo
 
 ROOT = Path(__file__).resolve().parent.parent
 HEADER = "env_steps,wall_s,perf/env_steps_per_s,eval/distance_m_500,eval/steps_500,eval/distance_m_1000\n"
@@ -19,10 +21,15 @@ def run_dir(path, rows="100,10,5,1.5,80,1.5\n"):
 
 
 @pytest.fixture
-def tabulate(monkeypatch, capsys):
-    """Run ``report_table.py ARGS`` in this process: (exit status, stdout, stderr)."""
+def report_table(monkeypatch):
+    """The ``benchmarks/report_table.py`` module (``benchmarks/`` on the path for this test)."""
     monkeypatch.syspath_prepend(str(ROOT / "benchmarks"))
-    report_table = importlib.import_module("report_table")
+    return importlib.import_module("report_table")
+
+
+@pytest.fixture
+def tabulate(report_table, monkeypatch, capsys):
+    """Run ``report_table.py ARGS`` in this process: (exit status, stdout, stderr)."""
 
     def run(*args):
         monkeypatch.setattr(sys, "argv", ["report_table.py", *args])
@@ -62,9 +69,7 @@ def test_bad_arguments_are_refused_before_anything_is_written(tmp_path, tabulate
     assert not (tmp_path / "out").exists()
 
 
-def test_the_default_runs_are_valid_train_commands(monkeypatch):
+def test_the_default_runs_are_valid_train_commands(report_table):
     """Each of RUNS (report_table.py without --run) composes into a TrainConfig that train.py accepts."""
-    monkeypatch.syspath_prepend(str(ROOT / "benchmarks"))
-    report_table, train = importlib.import_module("report_table"), importlib.import_module("train")
-    algos = {train.compose(run.split()).algo.__class__.__name__ for run in report_table.RUNS}
-    assert algos == {"DDPGConfig", "NAFConfig", "PPOConfig"}
+    algos = {type(report_table.train.compose(run.split()).algo) for run in report_table.RUNS}
+    assert algos == {ddpg.DDPGConfig, naf.NAFConfig, ppo.PPOConfig}
