@@ -157,9 +157,9 @@ PRESETS = {
     # the value loss 1e6), an alive bonus of 0.02 m per step (without it PPO learns to dive:
     # +0.2 m in 60 steps) and no entropy bonus (1e-2 there). Updates of 81,920 env steps (16
     # minibatches of 256 sequences): Playground's 512 x 32 (327,680) did not learn in 10.9M env
-    # steps (32 updates) at 4,096 envs on an H200; at 81,920 training episodes ran 11.2 m (3.7 m
-    # in a test) after 24.5M env steps (294 updates) on an H100, beside a run of 128 x 32, which
-    # ran less far (README, "PPO on one GPU"). With algo.batch_size=64 algo.num_minibatches=4
+    # steps (32 updates) at 4,096 envs on an H200; at 81,920, alone on one H100, it passed 10 m in
+    # 1000-step test episodes after 301 s of training (26.8 m at 24.5M env steps, 46.3 m at 52.6M;
+    # seed 0; README, "PPO on one GPU"). With algo.batch_size=64 algo.num_minibatches=4
     # (updates of 5,120 env steps) at 256 envs it passed 10 m in 1000-step test episodes after
     # 261-549 s of training on one H100 (seeds 0-3; README).
     "ppo": PPOConfig(
