@@ -75,8 +75,12 @@ import sys
 from pathlib import Path
 
 import numpy as np
-from l2r_jax import osim
+from l2r_jax import muscle as thelen
+from l2r_jax import osim, pathfit
 from l2r_jax.names import FOOT_SPHERES, MUSCLE_NAMES
+from l2r_jax.pathfit import crossed_coordinates, joint_ranges
+from l2r_jax.paths import NO_SWITCH
+from l2r_jax.task import OBSTACLE_HUNT_CROSSLEY
 
 NORMALIZED_RANGE = (0.5, 1.6)  # MuJoCo muscle ``range``; with ``lengthrange`` it fixes the affine map
 
@@ -89,6 +93,7 @@ class ConvertConfig:
     mu: float = 0.8  # foot-ground friction (static = dynamic in the file)
     contact_dampratio: float = 1.0  # foot-ground damping ratio of the MuJoCo soft contact
     grid_points: int = 15  # per joint, for path fitting and error measurement
+    path_degree: int = 12  # OpenSim-like physics: total degree of the path polynomials (l2r_jax.paths)
 
 
 def _deg(x):
@@ -103,20 +108,9 @@ def fit_polynomial(spline: osim.SimmSpline, lo: float, hi: float, degree: int = 
     return coef, err
 
 
-def joint_ranges(model: osim.OsimModel) -> dict[str, tuple[float, float]]:
-    """Physiological range (rad) of each ligament-guarded coordinate: the ligaments' limits."""
-    return {lig.coordinate: (_deg(lig.lower_limit), _deg(lig.upper_limit)) for lig in model.ligaments}
-
-
-def crossed_coordinates(model: osim.OsimModel, muscle: osim.Muscle) -> list[str]:
-    """Ligament-guarded coordinates whose value changes the muscle's path length."""
-    ranges = joint_ranges(model)
-    out = []
-    for name, (lo, hi) in ranges.items():
-        lengths = [osim.path_length(model, muscle, {name: np.array(v)}) for v in np.linspace(lo, hi, 5)]
-        if np.ptp(lengths) > 1e-9:
-            out.append(name)
-    return out
+def _tendon_target_length(model: osim.OsimModel, muscle: osim.Muscle, q) -> np.ndarray:
+    """The length the MuJoCo tendons are fitted to: moving points unclamped (``osim.path_length``)."""
+    return osim.path_length(model, muscle, q, clamp_moving=False)
 
 
 def pose_grid(model: osim.OsimModel, coords: list[str], n: int) -> dict[str, np.ndarray]:
@@ -136,7 +130,7 @@ def moment_arms(model, muscle, q, coords, h=1e-6):
     for c in coords:
         up, down = dict(q), dict(q)
         up[c], down[c] = q[c] + h, q[c] - h
-        out.append(-(osim.path_length(model, muscle, up) - osim.path_length(model, muscle, down)) / (2 * h))
+        out.append(-(_tendon_target_length(model, muscle, up) - _tendon_target_length(model, muscle, down)) / (2 * h))
     return np.stack(out)
 
 
@@ -151,7 +145,7 @@ def fit_path(model: osim.OsimModel, muscle: osim.Muscle, n: int):
 
     coords = crossed_coordinates(model, muscle)
     q = pose_grid(model, coords, n)
-    length_ref = osim.path_length(model, muscle, q)
+    length_ref = _tendon_target_length(model, muscle, q)
     arm_ref = moment_arms(model, muscle, q, coords)
     peak = np.abs(arm_ref).max(axis=1, keepdims=True)
     conditional = [i for i, p in enumerate(muscle.path) if p.condition is not None]
@@ -175,7 +169,7 @@ def fit_path(model: osim.OsimModel, muscle: osim.Muscle, n: int):
             def residual(x):
                 c = candidate(x)
                 arm_err = (moment_arms(model, c, q, coords) - arm_ref) / peak
-                len_err = (osim.path_length(model, c, q) - length_ref) / 0.05  # 5 cm ~ one peak error
+                len_err = (_tendon_target_length(model, c, q) - length_ref) / 0.05  # 5 cm ~ one peak error
                 return np.concatenate([arm_err.ravel(), len_err])
             x = least_squares(residual, x).x
         fitted = candidate(x)
@@ -250,7 +244,7 @@ def fit_wrap(model: osim.OsimModel, m, muscle: osim.Muscle, cyl: Cylinder, refit
     coords = crossed_coordinates(model, muscle)
     q = pose_grid(model, coords, n)
     arm_ref = moment_arms(model, muscle, q, coords)
-    length_ref = osim.path_length(model, muscle, q)
+    length_ref = _tendon_target_length(model, muscle, q)
     peak = np.abs(arm_ref).max(axis=1, keepdims=True)
     h = 1e-5
     shifted = [q] + [{**q, c: q[c] + sign * h} for c in coords for sign in (1, -1)]
@@ -371,7 +365,7 @@ def measure_paths(model: osim.OsimModel, m, n: int = 15, h: float = 1e-5):
             continue
         coords = crossed_coordinates(model, mus)
         q = pose_grid(model, coords, n)
-        length_err = mujoco_path_lengths(m, q)[:, tendon] - osim.path_length(model, mus, q)
+        length_err = mujoco_path_lengths(m, q)[:, tendon] - _tendon_target_length(model, mus, q)
         change_err = length_err - length_err.mean()  # the muscle map absorbs the mean (fit_muscle)
         arms_ref = moment_arms(model, mus, q, coords)
         arms = {}
@@ -493,7 +487,7 @@ def build_mjcf(model: osim.OsimModel, cfg: ConvertConfig, contact_stiffness: flo
         mus = muscles[name]
         q = pose_grid(model, crossed_coordinates(model, mus), cfg.grid_points)
         lengths = mujoco_path_lengths(m, q)[:, tendon_ids[name]]
-        offset = float(np.mean(osim.path_length(model, mus, q) - lengths))
+        offset = float(np.mean(_tendon_target_length(model, mus, q) - lengths))
         (l_opt, l0, lmin, lmax, fpmax), curve_fit = fit_muscle(mus, (lengths.min(), lengths.max()), offset)
         norm = np.array(NORMALIZED_RANGE)
         lr = l_opt + (norm - 1) * l0
@@ -505,11 +499,45 @@ def build_mjcf(model: osim.OsimModel, cfg: ConvertConfig, contact_stiffness: flo
             f'timeconst="{mus.activation_time_constant:.9g} {mus.deactivation_time_constant:.9g}"/>')
         report["muscles"][name].update(curve_fit, length_offset_m=offset, L_opt=l_opt, L0=l0, lmin=lmin,
                                        lmax=lmax, fpmax=fpmax)
-    return _assemble(model, cfg, contact_stiffness, knee_fits, paths, actuators), report
+    custom = opensim_physics_custom(model, cfg, report)
+    return _assemble(model, cfg, contact_stiffness, knee_fits, paths, actuators, custom), report
 
 
-def _assemble(model, cfg, contact_stiffness, knee_fits, paths, actuators) -> str:
-    """MJCF text of the model with muscle paths ``paths`` and actuator lines ``actuators``."""
+def opensim_physics_custom(model: osim.OsimModel, cfg: ConvertConfig, report) -> list[str]:
+    """``<custom>`` lines of the OpenSim-like physics (``l2r_jax.physics``): each muscle's Thelen
+    parameters (``muscle:M``, ``l2r_jax.muscle.PARAMETERS`` order) and piecewise polynomial path
+    (``l2r_jax.paths``), and the Hunt-Crossley parameters of the feet (from the model's foot forces)
+    and of the 2017 obstacles (``hunt_crossley:foot``/``:obstacle``: stiffness, dissipation, static,
+    dynamic, viscous friction, transition velocity). Records the paths' breakpoints in ``report``."""
+    muscles = {m.name: m for m in model.muscles}
+    lines = []
+    for name in MUSCLE_NAMES:
+        mus = muscles[name]
+        lines.append(f'<numeric name="muscle:{name}" data="{_f([getattr(mus, k) for k in thelen.PARAMETERS])}"/>')
+        path = pathfit.fit_muscle_path(model, mus, cfg.path_degree)
+        lines += [f'<text name="path_coordinates:{name}" data="{" ".join(path.coordinates)}"/>',
+                  f'<text name="path_switch:{name}" data="{path.switch or NO_SWITCH}"/>',
+                  *(f'<numeric name="path:{name}{f":{k - 1}" if k else ""}" data="{_f(data)}"/>'
+                    for k, data in enumerate(path.numerics()))]
+        report["muscles"][name]["polynomial_path"] = {"coordinates": list(path.coordinates), "switch": path.switch,
+                                                      "breaks_rad": path.breaks.tolist()}
+    feet = {f.name: f for f in model.contact_forces}
+    (first, *others) = [feet[n] for n in sorted(feet)]
+    for f in others:
+        if (f.stiffness, f.dissipation, f.static_friction, f.dynamic_friction, f.viscous_friction,
+                f.transition_velocity) != (first.stiffness, first.dissipation, first.static_friction,
+                                           first.dynamic_friction, first.viscous_friction, first.transition_velocity):
+            raise ValueError(f"foot contact forces {first.name} and {f.name} differ; one foot material is supported")
+    foot = [first.stiffness, first.dissipation, first.static_friction, first.dynamic_friction,
+            first.viscous_friction, first.transition_velocity]
+    lines += [f'<numeric name="hunt_crossley:foot" data="{_f(foot)}"/>',
+              f'<numeric name="hunt_crossley:obstacle" data="{_f(OBSTACLE_HUNT_CROSSLEY)}"/>']
+    return lines
+
+
+def _assemble(model, cfg, contact_stiffness, knee_fits, paths, actuators, custom=()) -> str:
+    """MJCF text of the model with muscle paths ``paths``, actuator lines ``actuators`` and extra
+    ``<custom>`` lines ``custom``."""
     extras, tendons = {}, []
     for name, path in paths.items():
         elements = []
@@ -561,6 +589,7 @@ def _assemble(model, cfg, contact_stiffness, knee_fits, paths, actuators) -> str
         f'solver="Newton" iterations="{cfg.iterations}" ls_iterations="{cfg.ls_iterations}" cone="pyramidal"/>',
         '  <custom>',
         *[f"    {line}" for line in ligaments],
+        *[f"    {line}" for line in custom],
         '  </custom>',
         '  <default>',
         '    <geom contype="0" conaffinity="0"/>',
@@ -674,11 +703,13 @@ def _header(model: osim.OsimModel, cfg: ConvertConfig, report) -> str:
         "  Original model: Delp, Seth, Anderson, Ong and colleagues, Stanford Neuromuscular Biomechanics\n"
         "  Laboratory (NMBL); licence Creative Commons Attribution 3.0 (CC BY 3.0),\n"
         "  http://creativecommons.org/licenses/by/3.0/ . This conversion is a derivative work under the\n"
-        "  same licence. Approximations (see l2r_jax/convert.py): rigid tendons; fixed path points and\n"
-        "  wrapping cylinders in place of conditional and moving ones; quartic knee translation (max error "
-        f"{knee * 1000:.3f} mm);\n"
-        f"  foot contact stiffness {report['contact']['stiffness']:.6g} 1/s^2 (direct solref).\n"
-        f"  timestep {cfg.timestep} s, Euler, Newton solver, {cfg.iterations} iterations.\n"
+        "  same licence. Skeleton: quartic knee translation (max error "
+        f"{knee * 1000:.3f} mm); timestep {cfg.timestep} s,\n"
+        f"  Newton solver, {cfg.iterations} iterations. The OpenSim-like physics (l2r_jax.physics) reads its\n"
+        "  Thelen muscles, polynomial paths and Hunt-Crossley parameters from <custom>. The MuJoCo physics\n"
+        "  uses the <muscle> actuators (rigid tendons; fixed path points and wrapping cylinders in place of\n"
+        "  conditional and moving ones) and the contact pairs (foot contact stiffness "
+        f"{report['contact']['stiffness']:.6g} 1/s^2, direct solref).\n"
         "-->\n"
     )
 

@@ -19,9 +19,11 @@ import mujoco
 import numpy as np
 
 from l2r_jax import model as mdl
+from l2r_jax import physics as opensim_physics
+from l2r_jax.names import MUSCLE_NAMES
 from l2r_jax.obstacles import num_obstacles, obstacles_2017
-from l2r_jax.task import (CONTROL_DT, FALL_HEIGHT, LIGAMENT_PENALTY, NO_OBSTACLE, EnvConfig, collision_radii,
-                          fill_slots, strength_scale)
+from l2r_jax.task import (FALL_HEIGHT, LIGAMENT_PENALTY, NO_OBSTACLE, EnvConfig, collision_radii, fill_slots,
+                          strength_scale, substeps)
 
 
 _UNSTABLE = np.array([mujoco.mjtWarning.mjWARN_BADQPOS, mujoco.mjtWarning.mjWARN_BADQVEL,
@@ -43,12 +45,16 @@ class CpuRunEnv:
     def __init__(self, config: EnvConfig | None = None, **overrides):
         self.config = config = dataclasses.replace(config or EnvConfig(), **overrides)
         self.n_slots = num_obstacles(config.difficulty, config.max_obstacles)
-        self.model = m = mdl.build(self.n_slots, config.model_path, config.solver_iterations, config.ls_iterations)
+        self.model = m = mdl.build(self.n_slots, config.model_path, config.solver_iterations, config.ls_iterations,
+                                   config.physics, config.timestep)
         self.data = mujoco.MjData(m)
         self.layout = mdl.layout(m)
-        self.n_substeps = round(CONTROL_DT / m.opt.timestep)
+        self.n_substeps = substeps(m.opt.timestep)
         self._force0 = m.actuator_gainprm[:, 2].copy()
         self._ligaments = mdl.LigamentReader(self.layout)
+        # the OpenSim-like physics' C MuJoCo stepper (l2r_jax.physics); None for the MuJoCo physics
+        self.stepper = mdl.OpenSimStepper(m, self.layout) if config.physics == "opensim" else None
+        self.strength_scale = np.ones(len(MUSCLE_NAMES))  # this episode's multipliers of max isometric force
         self.obstacles = np.zeros((self.n_slots, 3))
         self.active = np.zeros(self.n_slots, bool)
         self.strength = np.ones(2)
@@ -71,6 +77,8 @@ class CpuRunEnv:
         m, d = self.model, self.data
         mujoco.mj_resetDataKeyframe(m, d, 0)
         d.mocap_pos[self.layout.obstacle_mocap] = np.c_[self.obstacles[:, :2], np.zeros(self.n_slots)]
+        if self.stepper is not None:
+            d.userdata[:] = self.stepper.physics.initial_userdata(self.strength_scale)
         mujoco.mj_forward(m, d)
         self.steps = 0
         self._obs = self._observe()
@@ -78,12 +86,15 @@ class CpuRunEnv:
 
     def _apply_course(self):
         m = self.model
-        scale = np.ones(m.nu)
+        scale = np.ones(len(MUSCLE_NAMES))
         if self.config.difficulty >= 2:
-            scale = strength_scale(np, m.nu, self.strength, self.config.quirks_2017)
-        m.actuator_gainprm[:, 2] = m.actuator_biasprm[:, 2] = self._force0 * scale
+            scale = strength_scale(np, len(MUSCLE_NAMES), self.strength, self.config.quirks_2017)
+        self.strength_scale = scale
+        if self.config.physics == "mujoco":
+            m.actuator_gainprm[:, 2] = m.actuator_biasprm[:, 2] = self._force0 * scale
         if self.n_slots and not self.config.quirks_2017:
             m.geom_size[self.layout.obstacle_geoms, 0] = collision_radii(np, self.obstacles, self.active)
+        self._obstacle_radius = m.geom_size[self.layout.obstacle_geoms, 0].copy()
 
     def _observe(self) -> np.ndarray:
         """``task.observation`` (a test checks the two equal), as one gather from MuJoCo's arrays."""
@@ -104,6 +115,12 @@ class CpuRunEnv:
                     break
         return rows
 
+    def activations(self) -> np.ndarray:
+        """(18,) the muscles' activation states (a copy), action order."""
+        if self.stepper is None:
+            return self.data.act.copy()
+        return self.data.userdata[opensim_physics.ACTIVATION].copy()
+
     def ligament_torques(self) -> np.ndarray:
         """(6,) N m, hip, knee, ankle right then left."""
         return np.array(self._ligaments(self.data))
@@ -122,8 +139,8 @@ class CpuRunEnv:
         if self._obs is None:
             raise RuntimeError("call reset() before step()")
         action = np.array(action, dtype=float)  # a copy, made safe in place
-        if action.shape != (self.model.nu,):
-            raise ValueError(f"action must have shape ({self.model.nu},), got {action.shape}")
+        if action.shape != (len(MUSCLE_NAMES),):
+            raise ValueError(f"action must have shape ({len(MUSCLE_NAMES)},), got {action.shape}")
         n_bad = 0
         if not math.isfinite(np.add.reduce(action)):  # the common case in one test
             ok = np.isfinite(action)
@@ -133,11 +150,15 @@ class CpuRunEnv:
         d, lay = self.data, self.layout
         x_before = d.qpos[lay.qpos[1]]
         resets = self._resets()
-        mdl.control_step(self.model, d, self._ligaments, action, self.n_substeps)
+        if self.stepper is None:
+            mdl.control_step(self.model, d, self._ligaments, action, self.n_substeps)
+        else:
+            self.stepper.step(d, action, self.n_substeps, self.strength_scale, self.obstacles[:, :2],
+                               self._obstacle_radius)
         self.steps += 1
         # A sum is non-finite iff a term is (MuJoCo keeps |qpos|, |qvel| < 1e10): one test for all three
         finite = self._resets() == resets and math.isfinite(np.add.reduce(d.qpos) + np.add.reduce(d.qvel)
-                                                            + np.add.reduce(d.act))
+                                                            + np.add.reduce(d.act) + np.add.reduce(d.userdata))
         if finite:
             self._obs = self._observe()
             # task.reward on Python floats (a test checks the two equal): progress - 1e-7 |torques|

@@ -26,14 +26,17 @@ import dataclasses
 import jax
 import jax.numpy as jnp
 import mujoco
+import numpy as np
 from brax.envs.base import Env, State
 from flax import struct
 from mujoco import mjx
 
 from l2r_jax import model as mdl
+from l2r_jax import physics
+from l2r_jax.names import MUSCLE_NAMES
 from l2r_jax.obstacles import num_obstacles, sample_course
-from l2r_jax.task import (CONTROL_DT, FALL_HEIGHT, OBS_SIZE, MATMUL_PRECISIONS, EnvConfig, collision_radii,
-                          fill_slots, observation, reward, strength_scale)
+from l2r_jax.task import (CONTROL_DT, FALL_HEIGHT, MATMUL_PRECISIONS, OBS_SIZE, OBSTACLE_RADIUS_2017, EnvConfig,
+                          collision_radii, fill_slots, observation, reward, strength_scale, substeps)
 
 
 @struct.dataclass
@@ -52,15 +55,17 @@ class RunEnv(Env):
         config = dataclasses.replace(config or EnvConfig(), **overrides)
         self.config = config
         self.n_slots = num_obstacles(config.difficulty, config.max_obstacles)
-        m = mdl.build(self.n_slots, config.model_path, config.solver_iterations, config.ls_iterations)
+        m = mdl.build(self.n_slots, config.model_path, config.solver_iterations, config.ls_iterations,
+                      config.physics, config.timestep)
         self.mj_model = m
         self.layout = mdl.layout(m)
-        self.n_substeps = round(CONTROL_DT / m.opt.timestep)
-        if abs(self.n_substeps * m.opt.timestep - CONTROL_DT) > 1e-9:
-            raise ValueError(f"timestep {m.opt.timestep} s does not divide the control step {CONTROL_DT} s")
+        self.n_substeps = substeps(m.opt.timestep)
         self.mjx_model = mjx.put_model(m)
+        self.physics = physics.Physics.from_model(m) if config.physics == "opensim" else None
         d = mujoco.MjData(m)
         mujoco.mj_resetDataKeyframe(m, d, 0)
+        if self.physics is not None:
+            d.userdata[:] = self.physics.initial_userdata(np.zeros(len(MUSCLE_NAMES)))  # impulse: _reset adds it
         mujoco.mj_forward(m, d)
         self._data0 = mjx.put_data(m, d)
         self._lig_params = jnp.asarray(self.layout.ligament_params)
@@ -71,7 +76,7 @@ class RunEnv(Env):
 
     @property
     def action_size(self) -> int:
-        return self.mj_model.nu
+        return len(MUSCLE_NAMES)
 
     @property
     def backend(self) -> str:
@@ -105,6 +110,9 @@ class RunEnv(Env):
         key_course, key_next = jax.random.split(rng)
         course = self.make_course(key_course, obstacles, strength)
         data = self._place_obstacles(self._data0, course)
+        if self.physics is not None:
+            impulse = self._strength_scale(course) @ self.physics.reset_impulse
+            data = data.replace(userdata=data.userdata.at[physics.PENDING_IMPULSE].set(impulse.astype(data.userdata.dtype)))
         obs = self._observe(data, course)
         zero = jnp.zeros((), jnp.float32)
         info = {
@@ -122,37 +130,82 @@ class RunEnv(Env):
         mocap_pos = data.mocap_pos.at[self.layout.obstacle_mocap].set(pos.astype(data.mocap_pos.dtype))
         return data.replace(mocap_pos=mocap_pos)
 
+    def _strength_scale(self, course: Course) -> jax.Array:
+        """(18,) multipliers of max isometric force: the course's strengths at difficulty 2."""
+        if self.config.difficulty < 2:
+            return jnp.ones(len(MUSCLE_NAMES))
+        return strength_scale(jnp, len(MUSCLE_NAMES), course.strength, self.config.quirks_2017)
+
+    def _obstacle_radius(self, course: Course) -> jax.Array:
+        """(n_slots,) the radius each slot collides with: 0.1 m under the 2017 quirk, else the observed one."""
+        if self.config.quirks_2017:
+            return jnp.full(self.n_slots, OBSTACLE_RADIUS_2017)
+        return collision_radii(jnp, course.obstacles, course.active)
+
     def _model_for(self, course: Course) -> mjx.Model:
-        """The MJX model with this course's strengths and (quirks off) obstacle radii."""
+        """The MJX model of the MuJoCo physics with this course's strengths and obstacle radii."""
         m = self.mjx_model
         if self.config.difficulty >= 2:
-            scale = strength_scale(jnp, m.nu, course.strength, self.config.quirks_2017)
+            scale = self._strength_scale(course)
             m = m.replace(actuator_gainprm=m.actuator_gainprm.at[:, 2].multiply(scale),
                           actuator_biasprm=m.actuator_biasprm.at[:, 2].multiply(scale))
         if self.n_slots and not self.config.quirks_2017:
-            radius = collision_radii(jnp, course.obstacles, course.active)
-            m = m.replace(geom_size=m.geom_size.at[self.layout.obstacle_geoms, 0].set(radius))
+            m = m.replace(geom_size=m.geom_size.at[self.layout.obstacle_geoms, 0].set(self._obstacle_radius(course)))
         return m
 
     # -- dynamics ------------------------------------------------------------------------
 
-    def _simulate(self, m: mjx.Model, data: mjx.Data, ctrl: jax.Array) -> mjx.Data:
-        """One control step: ``n_substeps`` physics steps with ligament torques, then kinematics."""
-        lay = self.layout
-        data = data.replace(ctrl=ctrl)
-
-        def substep(d, _):
-            tau = mdl.ligament_torques(jnp, d.qpos[lay.qpos[3:]], d.qvel[lay.qvel[3:]], self._lig_params)
-            d = d.replace(qfrc_applied=jnp.zeros_like(d.qfrc_applied).at[lay.ligament_dofs].set(tau))
-            return mjx.step(m, d), None
-
-        # mjx.step returns some integer fields in the default int dtype (int64 under x64).
+    def _simulate(self, data: mjx.Data, excitation: jax.Array, course: Course) -> mjx.Data:
+        """One control step: ``n_substeps`` physics steps, then kinematics for the observation."""
+        if self.physics is None:
+            m = self._model_for(course)
+            substep, data = self._mujoco_substep(m), data.replace(ctrl=excitation)
+        else:
+            m = self.mjx_model
+            substep = self._opensim_substep(m, excitation, course)
+        # mjx's stages return some integer fields in the default int dtype (int64 under x64).
         cast = lambda new, old: jax.tree.map(lambda a, b: a.astype(b.dtype), new, old)
-        data, _ = jax.lax.scan(lambda d, x: (cast(substep(d, x)[0], d), None), data, None, length=self.n_substeps)
-        # mjx.step leaves positions of the pre-integration state: refresh them for the observation.
+        data, _ = jax.lax.scan(lambda d, _: (cast(substep(d), d), None), data, None, length=self.n_substeps)
+        # the physics steps leave positions of the pre-integration state: refresh them for the observation.
         data = mjx.kinematics(m, data)
         data = mjx.com_pos(m, data)
         return mjx.com_vel(m, data)
+
+    def _mujoco_substep(self, m: mjx.Model):
+        """One ``mjx.step`` of MuJoCo's muscles and contacts, with the ligaments' torques."""
+        lay = self.layout
+
+        def substep(d):
+            tau = mdl.ligament_torques(jnp, d.qpos[lay.qpos[3:]], d.qvel[lay.qvel[3:]], self._lig_params)
+            return mjx.step(m, d.replace(qfrc_applied=jnp.zeros_like(d.qfrc_applied).at[lay.ligament_dofs].set(tau)))
+        return substep
+
+    def _opensim_substep(self, m: mjx.Model, excitation: jax.Array, course: Course):
+        """One physics step of ``l2r_jax.physics`` on MJX's stages."""
+        phys, lay = self.physics, self.layout
+        strength = self._strength_scale(course)
+        obstacles, radius = course.obstacles[:, :2], self._obstacle_radius(course)
+
+        def sphere_jacobian(d, geom, body):  # (3, nv): rows x, y, omega_z at the sphere's centre
+            jacp, jacr = mjx.jac(m, d, d.geom_xpos[geom], body)
+            return jnp.stack([jacp[:, 0], jacp[:, 1], jacr[:, 2]])
+
+        def substep(d):
+            d = mjx.fwd_position(m, d)
+            d = mjx.fwd_velocity(m, d)
+            q, qd = d.qpos[phys.leg_qpos], d.qvel[phys.leg_dofs]
+            userdata, leg_force = physics.muscle_step(jnp, phys, excitation, d.userdata, q, qd, strength)
+            jac = jnp.stack([sphere_jacobian(d, g, b) for g, b in zip(phys.sphere_geoms, phys.sphere_bodies)])
+            force, damping = physics.contact_forces(jnp, phys, d.geom_xpos[phys.sphere_geoms], jac, d.qvel,
+                                                    obstacles, radius)
+            force = force.at[phys.leg_dofs].add(leg_force + mdl.ligament_torques(jnp, q, qd, self._lig_params))
+            d = d.replace(qfrc_applied=force, userdata=userdata)
+            d = mjx.fwd_actuation(m, d)
+            d = mjx.fwd_acceleration(m, d)
+            d = mjx.solve(m, d)
+            qpos, qvel = physics.integrate(jnp, phys.timestep, mjx.full_m(m, d), damping, d.qacc, d.qpos, d.qvel)
+            return d.replace(qpos=qpos, qvel=qvel, time=d.time + phys.timestep, qacc_warmstart=d.qacc)
+        return substep
 
     def _observe(self, data: mjx.Data, course: Course) -> jax.Array:
         lay = self.layout
@@ -178,9 +231,10 @@ class RunEnv(Env):
         course = info["course"]
         bad = ~jnp.isfinite(action)
         action = jnp.clip(jnp.where(bad, 0.0, action), 0.0, 1.0)
-        data = self._simulate(self._model_for(course), state.pipeline_state, action)
+        data = self._simulate(state.pipeline_state, action, course)
 
-        finite = jnp.all(jnp.isfinite(data.qpos)) & jnp.all(jnp.isfinite(data.qvel)) & jnp.all(jnp.isfinite(data.act))
+        finite = (jnp.all(jnp.isfinite(data.qpos)) & jnp.all(jnp.isfinite(data.qvel)) & jnp.all(jnp.isfinite(data.act))
+                  & jnp.all(jnp.isfinite(data.userdata)))
         data = jax.tree.map(lambda new, old: jnp.where(finite, new, old), data, state.pipeline_state)
         obs = self._observe(data, course)
         progress = data.qpos[lay.qpos[1]] - state.pipeline_state.qpos[lay.qpos[1]]

@@ -12,7 +12,7 @@ Observations are float32 in the ``obs_layout`` ("raw41", the graded observation,
 Each action is held ``frame_skip`` control steps of 10 ms (rewards summed). ``terminated``: the
 pelvis fell below 0.65 m (or the simulation went non-finite); ``truncated``: ``max_episode_steps``
 control steps (the graded 1000) were reached. ``reset()`` without a seed draws the course seed from
-the env's ``np_random``. ``render_mode="rgb_array"`` renders offscreen (``l2r_jax.render``).
+the env's ``np_random``. ``physics``: "opensim" (the default) or "mujoco" (``EnvConfig.physics``). ``render_mode="rgb_array"`` renders offscreen (``l2r_jax.render``).
 Note that ``gym.make(..., max_episode_steps=N)`` adds Gymnasium's ``TimeLimit`` of N agent steps
 instead of setting the env's own limit; pass ``episode_steps=N`` (control steps) for that.
 """
@@ -28,6 +28,7 @@ import numpy as np
 from gymnasium import spaces
 
 from l2r_jax.cpu_env import CpuRunEnv
+from l2r_jax.names import MUSCLE_NAMES
 from l2r_jax.run import policy_observation
 from l2r_jax.task import CONTROL_DT, FALL_HEIGHT
 from l2r_jax.transform import OBS_LAYOUTS
@@ -43,7 +44,7 @@ class L2REnv(gym.Env):
 
     def __init__(self, difficulty: int = 0, max_obstacles: int = 3, quirks_2017: bool = True,
                  obs_layout: str = "raw41", frame_skip: int = 1, episode_steps: int = 1000,
-                 render_mode: str | None = None, width: int = 640, height: int = 360):
+                 render_mode: str | None = None, width: int = 640, height: int = 360, physics: str = "opensim"):
         if obs_layout not in OBS_LAYOUTS:
             raise ValueError(f"obs_layout must be one of {sorted(OBS_LAYOUTS)}, got {obs_layout!r}")
         if type(frame_skip) is not int or frame_skip < 1:
@@ -51,12 +52,12 @@ class L2REnv(gym.Env):
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"render_mode must be None or one of {self.metadata['render_modes']}, got {render_mode!r}")
         self.sim = CpuRunEnv(difficulty=difficulty, max_obstacles=max_obstacles, quirks_2017=quirks_2017,
-                             max_episode_steps=episode_steps)
+                             max_episode_steps=episode_steps, physics=physics)
         self.obs_layout, self.frame_skip, self.render_mode = obs_layout, frame_skip, render_mode
         self.width, self.height = width, height
         self.metadata = {**self.metadata, "render_fps": 1 / (CONTROL_DT * frame_skip)}
         self.observation_space = spaces.Box(-np.inf, np.inf, (OBS_LAYOUTS[obs_layout],), np.float32)
-        self.action_space = spaces.Box(0.0, 1.0, (self.sim.model.nu,), np.float32)
+        self.action_space = spaces.Box(0.0, 1.0, (len(MUSCLE_NAMES),), np.float32)
         self._raw = self._prev = None
         self._renderer = None
 

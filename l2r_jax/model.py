@@ -14,17 +14,17 @@ from pathlib import Path
 import mujoco
 import numpy as np
 
-from l2r_jax.names import FOOT_SPHERES, MUSCLE_NAMES
-from l2r_jax.task import PARKED_OBSTACLE
+from l2r_jax.mjcf import custom_numeric
+from l2r_jax.names import FOOT_SPHERES, LEG_JOINTS, MUSCLE_NAMES
+from l2r_jax import contact
+from l2r_jax import physics as opensim_physics
+from l2r_jax.task import OBSTACLE_MASS, OBSTACLE_RADIUS_2017, PARKED_OBSTACLE, PHYSICS
 
 MODEL_PATH = Path(__file__).resolve().parent.parent / "models" / "gait9dof18musc.xml"  # install with pip -e
 
 # The 9 independent coordinates, in the observation's order.
 PELVIS = ("pelvis_tilt", "pelvis_tx", "pelvis_ty")
-LEG_JOINTS = ("hip_flexion_r", "knee_angle_r", "ankle_angle_r", "hip_flexion_l", "knee_angle_l",
-              "ankle_angle_l")
 OBSERVED_BODIES = ("head", "pelvis", "torso", "toes_l", "toes_r", "talus_l", "talus_r")
-OBSTACLE_RADIUS_2017 = 0.1  # m: the radius every obstacle collided with in 2017 (quirk 2)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -44,35 +44,50 @@ class Layout:
 
 
 def build(max_obstacles: int = 0, model_path: str | Path | None = None, solver_iterations: int | None = None,
-          ls_iterations: int | None = None) -> mujoco.MjModel:
-    """Compile the MJCF (default ``MODEL_PATH``) with ``max_obstacles`` obstacle slots, and
-    optionally other constraint-solver and line-search iteration caps than the MJCF's.
+          ls_iterations: int | None = None, physics: str = "opensim", timestep: float | None = None) -> mujoco.MjModel:
+    """Compile the MJCF (default ``MODEL_PATH``) with ``max_obstacles`` obstacle slots, for ``physics``,
+    and optionally other constraint-solver and line-search iteration caps and physics timestep (s)
+    than the MJCF's.
 
-    Each obstacle is a mocap body (mass 1e-4 kg, like the original) holding a sphere that
-    collides only with the four foot spheres (explicit pairs, no friction). Positions and,
+    Each obstacle is a mocap body (mass 1e-4 kg, like the original) holding a sphere. Positions and,
     when the 2017 quirk is off, radii are set per episode in ``mjData.mocap_pos`` and
     ``mjModel.geom_size``.
+
+    ``physics="opensim"`` (``l2r_jax.physics``): the MJCF's MuJoCo muscles, their tendons and the
+    foot contact pairs are removed (their laws are computed outside MuJoCo), and ``mjData.userdata``
+    holds the muscle state. ``physics="mujoco"``: the MJCF's own muscles and soft contacts, and each
+    obstacle collides with the four foot spheres through explicit pairs (no friction).
     """
+    if physics not in PHYSICS:
+        raise ValueError(f"physics must be one of {PHYSICS}, got {physics!r}")
     model_path = MODEL_PATH if model_path is None else model_path
     if not 0 <= max_obstacles <= 20:
         raise ValueError(f"max_obstacles must be in [0, 20] (the 2017 generator's cap), got {max_obstacles}")
     if not Path(model_path).is_file():
         raise FileNotFoundError(f"no MJCF at {model_path}; install l2r_jax from its repository (pip install -e .)")
     spec = mujoco.MjSpec.from_file(str(model_path))
+    if timestep is not None:
+        spec.option.timestep = timestep
     for i in range(max_obstacles):
         body = spec.worldbody.add_body(name=f"obstacle_{i}", mocap=True,
                                        pos=[PARKED_OBSTACLE[0], PARKED_OBSTACLE[1], 0.0])
-        body.mass = 1e-4
+        body.mass = OBSTACLE_MASS
         body.inertia = [1e-8, 1e-8, 1e-8]
         body.explicitinertial = True
         body.add_geom(name=f"obstacle_{i}", type=mujoco.mjtGeom.mjGEOM_SPHERE,
                       size=[OBSTACLE_RADIUS_2017, 0, 0], rgba=[0.6, 0.4, 0.2, 1],
                       contype=0, conaffinity=0)
-        for foot in FOOT_SPHERES:
+        for foot in FOOT_SPHERES if physics == "mujoco" else ():
             # OpenSim's Hunt-Crossley obstacle (stiffness 1e7) is far stiffer than the feet:
             # the stiffest soft contact that stays stable at this timestep.
             spec.add_pair(name=f"obstacle_{i}-{foot}", geomname1=f"obstacle_{i}", geomname2=foot,
                           condim=1, solref=[2 * spec.option.timestep, 1.0])
+    if physics == "opensim":
+        for element in (*spec.actuators, *spec.tendons, *spec.pairs):
+            spec.delete(element)
+        for key in spec.keys:
+            key.act = np.zeros(0)
+        spec.nuserdata = opensim_physics.USERDATA_SIZE
     m = spec.compile()
     if solver_iterations is not None:
         m.opt.iterations = solver_iterations
@@ -95,16 +110,10 @@ def layout(m: mujoco.MjModel) -> Layout:
     if min(joints) < 0:
         raise ValueError(f"model lacks one of the joints {PELVIS + LEG_JOINTS}")
     names = [mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_ACTUATOR, i) for i in range(m.nu)]
-    if tuple(names) != MUSCLE_NAMES:
+    if m.nu and tuple(names) != MUSCLE_NAMES:
         raise ValueError(f"actuators must be {MUSCLE_NAMES} in this order, got {names}")
     ligament_joints = [jid(n) for n in LEG_JOINTS]
-    params = []
-    for n in LEG_JOINTS:
-        i = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_NUMERIC, f"ligament:{n}")
-        if i < 0:
-            raise ValueError(f"model lacks custom numeric 'ligament:{n}'")
-        adr = m.numeric_adr[i]
-        params.append(m.numeric_data[adr:adr + 5])
+    params = [custom_numeric(m, f"ligament:{n}") for n in LEG_JOINTS]
     obstacles = [i for i in range(m.nbody) if (mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_BODY, i) or "").startswith("obstacle_")]
     root = bid("pelvis")
     return Layout(
@@ -211,3 +220,64 @@ def control_step(m: mujoco.MjModel, d: mujoco.MjData, ligaments: LigamentReader,
     mujoco.mj_kinematics(m, d)
     mujoco.mj_comPos(m, d)
     mujoco.mj_comVel(m, d)
+
+
+class OpenSimStepper:
+    """C MuJoCo twin of ``RunEnv``'s OpenSim-like physics (``l2r_jax.physics``): ``step(d, ...)``
+    runs the physics steps of one control step on ``mjData`` ``d`` in place, numpy."""
+
+    def __init__(self, m: mujoco.MjModel, lay: Layout, physics: opensim_physics.Physics | None = None):
+        self.m, self.layout = m, lay
+        self.physics = opensim_physics.Physics.from_model(m) if physics is None else physics
+        self._jac = np.zeros((len(FOOT_SPHERES), 3, m.nv))
+        self._jacp, self._jacr = np.zeros((3, m.nv)), np.zeros((3, m.nv))
+        self._mass = np.zeros((m.nv, m.nv))
+
+    def _sphere_jacobians(self, d: mujoco.MjData) -> np.ndarray:
+        """(4, 3, nv) rows x, y, omega_z of each foot sphere's body Jacobian at its centre."""
+        phys, jac = self.physics, self._jac
+        for i, (geom, body) in enumerate(zip(phys.sphere_geoms, phys.sphere_bodies)):
+            mujoco.mj_jac(self.m, d, self._jacp, self._jacr, d.geom_xpos[geom], body)
+            jac[i, :2], jac[i, 2] = self._jacp[:2], self._jacr[2]
+        return jac
+
+    def ground_forces(self, d: mujoco.MjData) -> np.ndarray:
+        """(4,) vertical ground force on each foot sphere (N, FOOT_SPHERES order) at ``d``'s
+        positions and velocities (kinematics computed)."""
+        phys = self.physics
+        return contact.ground_contacts(np, phys.ground, d.geom_xpos[phys.sphere_geoms], phys.sphere_radius,
+                                       self._sphere_jacobians(d), d.qvel, opensim_physics.FOOT_SETS)[2]
+
+    def step(self, d: mujoco.MjData, excitation, n_substeps: int, strength_scale, obstacles=None,
+             obstacle_radius=None) -> None:
+        """``n_substeps`` physics steps with ``excitation`` (18,) in [0, 1]; strength_scale (18,);
+        obstacles (k, 2) centres and (k,) radii that collide, or None; then positions, centre of
+        mass and its velocity refreshed for the observation."""
+        with np.errstate(all="ignore"):  # a state gone bad ends its episode (the env checks), silently as in C
+            self._step(d, excitation, n_substeps, strength_scale, obstacles, obstacle_radius)
+        mujoco.mj_kinematics(self.m, d)
+        mujoco.mj_comPos(self.m, d)
+        mujoco.mj_comVel(self.m, d)
+
+    def _step(self, d, excitation, n_substeps, strength_scale, obstacles, obstacle_radius) -> None:
+        m, phys, lay = self.m, self.physics, self.layout
+        leg_q, leg_v = phys.leg_qpos, phys.leg_dofs
+        for _ in range(n_substeps):
+            mujoco.mj_fwdPosition(m, d)
+            mujoco.mj_fwdVelocity(m, d)
+            q, qd = d.qpos[leg_q], d.qvel[leg_v]
+            userdata, leg_force = opensim_physics.muscle_step(np, phys, excitation, d.userdata, q, qd, strength_scale)
+            force, damping = opensim_physics.contact_forces(np, phys, d.geom_xpos[phys.sphere_geoms],
+                                                            self._sphere_jacobians(d), d.qvel, obstacles,
+                                                            obstacle_radius)
+            force[leg_v] += leg_force + ligament_torques(np, q, qd, lay.ligament_params)
+            d.qfrc_applied[:] = force
+            d.userdata[:] = userdata
+            mujoco.mj_fwdActuation(m, d)
+            mujoco.mj_fwdAcceleration(m, d)
+            mujoco.mj_fwdConstraint(m, d)
+            mujoco.mj_fullM(m, d, self._mass)
+            qpos, qvel = opensim_physics.integrate(np, phys.timestep, self._mass, damping, d.qacc, d.qpos, d.qvel)
+            d.qacc_warmstart[:] = d.qacc
+            d.qpos[:], d.qvel[:] = qpos, qvel
+            d.time += phys.timestep

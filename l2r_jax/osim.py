@@ -83,6 +83,14 @@ class SimmSpline:
         above = self.y[-1] + (q - self.x[-1]) * self.b[-1]
         return np.where(q < self.x[0], below, np.where(q > self.x[-1], above, inside))
 
+    def derivative(self, q):
+        """dy/dq: the end slopes outside the knots (``SimmSpline::calcDerivative``)."""
+        q = np.asarray(q, dtype=float)
+        k = np.clip(np.searchsorted(self.x, q, side="right") - 1, 0, len(self.x) - 1)
+        dx = q - self.x[k]
+        inside = self.b[k] + dx * (2.0 * self.c[k] + 3.0 * dx * self.d[k])
+        return np.where(q < self.x[0], self.b[0], np.where(q > self.x[-1], self.b[-1], inside))
+
 
 @dataclasses.dataclass(frozen=True)
 class Coordinate:
@@ -115,11 +123,27 @@ class PathPoint:
     moving: tuple[str, SimmSpline, SimmSpline, SimmSpline] | None = None  # (coordinate, x, y, z)
 
     def location_at(self, q: np.ndarray) -> np.ndarray:
-        """Location in the body frame, (..., 3), for moving points at coordinate values q."""
+        """Location in the body frame, (..., 3), for moving points at coordinate values q (the
+        caller clamps q to the coordinate's range, as OpenSim does for the location)."""
         if self.moving is None:
             return np.broadcast_to(self.location, np.shape(q) + (3,))
         _, sx, sy, sz = self.moving
         return np.stack([sx(q), sy(q), sz(q)], axis=-1)
+
+    def location_slope(self, q: np.ndarray) -> np.ndarray:
+        """d(location)/dq in the body frame, (..., 3), at q not clamped (OpenSim's ``getdPointdQ``)."""
+        if self.moving is None:
+            return np.zeros(np.shape(q) + (3,))
+        _, sx, sy, sz = self.moving
+        return np.stack([s.derivative(q) for s in (sx, sy, sz)], axis=-1)
+
+    def is_active(self, q: np.ndarray) -> np.ndarray:
+        """Whether a conditional point is on the path at its coordinate's values q: inside its range
+        widened by 1e-5 (``ConditionalPathPoint::isActive``); always True for other points."""
+        if self.condition is None:
+            return np.ones(np.shape(q), bool)
+        _, lo, hi = self.condition
+        return (q >= lo - CONDITION_TOLERANCE) & (q <= hi + CONDITION_TOLERANCE)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -139,6 +163,11 @@ class Muscle:
     kshape_passive: float
     af: float
     flen: float
+    fv_linear_extrap_threshold: float
+    maximum_pennation_angle: float  # rad
+    minimum_activation: float
+    default_activation: float
+    default_fiber_length: float  # m
 
 
 @dataclasses.dataclass(frozen=True)
@@ -197,11 +226,16 @@ class OsimModel:
         return {c.name: c for b in self.bodies for c in b.coordinates}
 
 
-# Thelen2003Muscle defaults of OpenSim 3/4 for properties a file may leave out.
+# Thelen2003Muscle defaults of OpenSim 4.6 (Thelen2003Muscle::constructProperties) for
+# properties a file may leave out.
 _THELEN_DEFAULTS = dict(
-    FmaxTendonStrain=0.033, FmaxMuscleStrain=0.6, KshapeActive=0.45, KshapePassive=5.0,
-    Af=0.25, Flen=1.4,
+    FmaxTendonStrain=0.04, FmaxMuscleStrain=0.6, KshapeActive=0.45, KshapePassive=5.0,
+    Af=0.25, Flen=1.4, fv_linear_extrap_threshold=0.95, maximum_pennation_angle=float(np.arccos(0.1)),
+    minimum_activation=0.01, activation_time_constant=0.015, deactivation_time_constant=0.05,
 )
+DEFAULT_FIBER_LENGTH = 0.1  # m: every muscle's fiber-length state after initializeState (the Muscle default)
+DEFAULT_ACTIVATION = 0.05  # likewise, the activation state
+CONDITION_TOLERANCE = 1e-5  # a conditional point is active this far outside its range
 
 
 def _vec(text: str) -> np.ndarray:
@@ -307,7 +341,10 @@ def _muscle(el: ET.Element) -> Muscle:
         deactivation_time_constant=prop("deactivation_time_constant"),
         fmax_tendon_strain=prop("FmaxTendonStrain"), fmax_muscle_strain=prop("FmaxMuscleStrain"),
         kshape_active=prop("KshapeActive"), kshape_passive=prop("KshapePassive"),
-        af=prop("Af"), flen=prop("Flen"),
+        af=prop("Af"), flen=prop("Flen"), fv_linear_extrap_threshold=prop("fv_linear_extrap_threshold"),
+        maximum_pennation_angle=prop("maximum_pennation_angle"), minimum_activation=prop("minimum_activation"),
+        default_activation=float(el.findtext("default_activation", str(DEFAULT_ACTIVATION))),
+        default_fiber_length=float(el.findtext("default_fiber_length", str(DEFAULT_FIBER_LENGTH))),
     )
 
 
@@ -398,10 +435,16 @@ def body_frames(model: OsimModel, q: dict[str, np.ndarray]) -> dict[str, tuple[n
     return frames
 
 
-def path_length(model: OsimModel, muscle: Muscle, q: dict[str, np.ndarray]) -> np.ndarray:
-    """Length (m) of the muscle's geometry path: straight segments between active points."""
+def _coordinate_value(model: OsimModel, q: dict[str, np.ndarray], name: str, shape) -> np.ndarray:
+    return np.broadcast_to(np.asarray(q.get(name, model.coordinates[name].default), dtype=float), shape)
+
+
+def _path_length(model: OsimModel, muscle: Muscle, q: dict[str, np.ndarray], at: dict[str, np.ndarray],
+                 clamp_moving: bool = True):
+    """Path length at poses ``q`` with the active points and moving-point locations of poses ``at``,
+    moving points displaced along their slope by q - at (``at`` = ``q``: the length itself); with
+    ``clamp_moving`` False, moving points follow their splines beyond their coordinate's range."""
     frames = body_frames(model, q)
-    coords = model.coordinates
     shape = next(iter(frames.values()))[1].shape[:-1]
     points, active = [], []
     for p in muscle.path:
@@ -409,14 +452,12 @@ def path_length(model: OsimModel, muscle: Muscle, q: dict[str, np.ndarray]) -> n
         local = p.location
         if p.moving is not None:
             name = p.moving[0]
-            local = p.location_at(np.broadcast_to(q.get(name, coords[name].default), shape))
+            value, value_at = (_coordinate_value(model, d, name, shape) for d in (q, at))
+            lo, hi = model.coordinates[name].range if clamp_moving else (-np.inf, np.inf)
+            local = p.location_at(np.clip(value_at, lo, hi)) + p.location_slope(value_at) * (value - value_at)[..., None]
         points.append(o + np.einsum("...ij,...j->...i", r, np.broadcast_to(local, shape + (3,))))
-        if p.condition is None:
-            active.append(np.ones(shape, bool))
-        else:
-            name, lo, hi = p.condition
-            v = np.broadcast_to(q.get(name, coords[name].default), shape)
-            active.append((v >= lo) & (v <= hi))
+        active.append(p.is_active(_coordinate_value(model, at, p.condition[0], shape)) if p.condition
+                      else np.ones(shape, bool))
     length = np.zeros(shape)
     last = points[0]
     for pt, on in zip(points[1:], active[1:]):
@@ -424,6 +465,28 @@ def path_length(model: OsimModel, muscle: Muscle, q: dict[str, np.ndarray]) -> n
         length = length + np.where(on, seg, 0.0)
         last = np.where(on[..., None], pt, last)
     return length
+
+
+def path_length(model: OsimModel, muscle: Muscle, q: dict[str, np.ndarray], clamp_moving: bool = True) -> np.ndarray:
+    """Length (m) of the muscle's geometry path (``GeometryPath::getLength``): straight segments
+    between active points; conditional points active within their range +- 1e-5; moving points
+    placed at their coordinate clamped to its range. With ``clamp_moving`` False, moving points
+    follow their splines (extended linearly) beyond the range instead: a path whose slope there is
+    OpenSim's moment arm (``path_moment_arm``) though its length is not OpenSim's, the target of
+    the MuJoCo tendons' fit (``l2r_jax.convert``)."""
+    return _path_length(model, muscle, q, q, clamp_moving)
+
+
+def path_moment_arm(model: OsimModel, muscle: Muscle, q: dict[str, np.ndarray], coordinate: str,
+                    h: float = 1e-6) -> np.ndarray:
+    """Moment arm (m) about ``coordinate`` as OpenSim applies the tension (``computeMomentArm``):
+    -dL/dq with the active points of the pose, and moving points moving along their spline's slope
+    at the unclamped coordinate (``getdPointdQ``). Equal to -dL/dq except where a moving point's
+    coordinate is outside its range (there the length stays, the slope does not)."""
+    up, down = dict(q), dict(q)
+    value = np.asarray(q.get(coordinate, model.coordinates[coordinate].default), dtype=float)
+    up[coordinate], down[coordinate] = value + h, value - h
+    return -(_path_length(model, muscle, up, q) - _path_length(model, muscle, down, q)) / (2 * h)
 
 
 def thelen_curves(muscle: Muscle, fiber: np.ndarray):

@@ -10,13 +10,15 @@ Semantics of osim-rl 1.5.1 (``runenv-2017`` spec): control step 0.01 s; excitati
 muscle equilibration; an integrator failure ends the episode with reward -500. Reward (m):
 change of pelvis x - 1e-7 sqrt(sum of squared ligament torques (N m)); done: pelvis y < 0.65 m or
 ``max_episode_steps``. Obstacles are locked bodies of 1e-4 kg (they count in the centre of mass)
-with a Hunt-Crossley sphere (stiffness 1e7 N/m, dissipation 1e-5 s/m, no friction) against the four
-foot spheres; under ``quirks_2017`` every sphere has radius 0.1 m and the left strength scales
+with a Hunt-Crossley sphere (``task.OBSTACLE_HUNT_CROSSLEY``: stiffness 1e7, dissipation 1e-5 s/m, no
+friction) against the four foot spheres; under ``quirks_2017`` every sphere has radius 0.1 m and the left strength scales
 glut_max_l. Units: m, rad, s, N, kg.
 
 Statics of the bare model (no controller, no obstacles), for checking the MuJoCo port piece by piece:
 ``moment_arms``, ``path_lengths``, ``isometric_tendon_force``, ``ligament_torques``, ``standing_contact``
-(module functions sharing one ``OsimStatics`` per model path; the class holds the model).
+(module functions sharing one ``OsimStatics`` per model path; the class holds the model, and
+``OsimStatics.ground_contact`` gives the foot forces at any pose and speeds). ``muscle_response``:
+one muscle of the model alone, over time.
 """
 
 from __future__ import annotations
@@ -28,19 +30,14 @@ from pathlib import Path
 import numpy as np
 
 from l2r_jax import original
-from l2r_jax.task import (CONTROL_DT, FALL_HEIGHT, LEFT_PSOAS, LEFT_PSOAS_2017, RIGHT_PSOAS, EnvConfig,
-                          observation)
-from l2r_jax.task import fill_slots
+from l2r_jax.task import (CONTROL_DT, FALL_HEIGHT, LEFT_PSOAS, LEFT_PSOAS_2017, OBSTACLE_HUNT_CROSSLEY, OBSTACLE_MASS,
+                          OBSTACLE_RADIUS_2017, RIGHT_PSOAS, UNUSED_RADIUS, EnvConfig, fill_slots, observation)
 from l2r_jax.task import reward as task_reward
-from l2r_jax.model import LEG_JOINTS, OBSERVED_BODIES, OBSTACLE_RADIUS_2017, PELVIS
+from l2r_jax.model import LEG_JOINTS, OBSERVED_BODIES, PELVIS
 from l2r_jax.names import FOOT_SPHERES, MUSCLE_NAMES
 from l2r_jax.obstacles import num_obstacles, obstacles_2017
 
 FAILURE_REWARD = -500.0  # the 2017 step's reward when the integrator fails
-OBSTACLE_MASS = 1e-4  # kg
-OBSTACLE_STIFFNESS = 1e7  # N/m: 1e6 / r at the r = 0.1 m of the graded system
-OBSTACLE_DISSIPATION = 1e-5  # s/m
-PARKED_RADIUS = 1e-4  # m: an unused slot's sphere when the radius reaches the physics (quirks off)
 # ``observation`` indexes its arrays by this layout: q, qd (9,) in PELVIS + LEG_JOINTS order, bodies (7, 3).
 _LAYOUT = types.SimpleNamespace(qpos=np.arange(9), qvel=np.arange(9), observed_bodies=np.arange(7))
 
@@ -101,11 +98,13 @@ def _add_obstacle(osim, model, i: int):
     force.setName(f"obstacle_{i}_force")
     for geometry in (f"obstacle_{i}", *FOOT_SPHERES):
         force.addGeometry(geometry)
-    force.setStiffness(OBSTACLE_STIFFNESS)
-    force.setDissipation(OBSTACLE_DISSIPATION)
-    force.setStaticFriction(0.0)
-    force.setDynamicFriction(0.0)
-    force.setViscousFriction(0.0)
+    stiffness, dissipation, static, dynamic, viscous, transition = OBSTACLE_HUNT_CROSSLEY
+    force.setStiffness(stiffness)
+    force.setDissipation(dissipation)
+    force.setStaticFriction(static)
+    force.setDynamicFriction(dynamic)
+    force.setViscousFriction(viscous)
+    force.setTransitionVelocity(transition)
     model.addForce(force)
     return (joint.upd_coordinates(1), joint.upd_coordinates(2)), sphere
 
@@ -177,7 +176,7 @@ class ReferenceEnv:
             x_coord.setDefaultValue(float(x))
             y_coord.setDefaultValue(float(y))
             if not self.config.quirks_2017:
-                sphere.setRadius(float(r) if active else PARKED_RADIUS)
+                sphere.setRadius(float(r) if active else UNUSED_RADIUS)
         for muscle, f0, s in zip(self._scaled, self._max_force, self._strength):
             muscle.setMaxIsometricForce(s * f0)
         state = self._osim.State(self._model.initSystem())
@@ -349,11 +348,14 @@ class OsimStatics:
 
     def standing_contact(self) -> dict[str, dict[str, np.ndarray]]:
         """Default pose at rest: ``{"r"|"l": {"force": (heel, toe) vertical ground force on each sphere
-        (N, up), "penetration": (heel, toe) depth of each sphere's bottom below the ground y = 0 (m)}}``.
+        (N, up), "penetration": (heel, toe) depth of each sphere's bottom below the ground y = 0 (m)}}``."""
+        return self.ground_contact({}, {})
 
-        Forces from the HuntCrossleyForce ``foot_r``/``foot_l`` records of each sphere's body.
-        """
-        self._pose({})
+    def ground_contact(self, q: dict, qdot: dict) -> dict[str, dict[str, np.ndarray]]:
+        """``standing_contact`` at the default pose overridden by ``q`` (rad, m) and speeds ``qdot``
+        (0 where not given): forces from the HuntCrossleyForce ``foot_r``/``foot_l`` records of each
+        sphere's body."""
+        self._pose(q, qdot)
         self._model.realizeDynamics(self._state)
         geometry = self._model.getContactGeometrySet()
         out = {}
@@ -405,3 +407,76 @@ def ligament_torques(coordinate: str, q: np.ndarray, qdot: np.ndarray, osim_path
 def standing_contact(osim_path=None) -> dict[str, dict[str, np.ndarray]]:
     """``OsimStatics.standing_contact`` (N, m) on a shared model."""
     return _shared(osim_path).standing_contact()
+
+
+# -- one muscle alone -----------------------------------------------------------------------
+
+
+def muscle_response(muscle: str, times, excitation_steps, length_offset: float, length_amplitude: float = 0.0,
+                    length_frequency: float = 0.0, accuracy: float = 1e-8, equilibrate: bool = True,
+                    osim_path=None) -> dict[str, np.ndarray]:
+    """OpenSim 4.6's ``Thelen2003Muscle`` ``muscle`` of the original model, alone: built anew with
+    the model's properties between the ground and a block whose slider coordinate prescribes the
+    path length L(t) = length_offset + length_amplitude sin(2 pi length_frequency t) (m), excited by
+    the piecewise-constant ``excitation_steps`` [(time s, excitation), ...] (the first at time 0),
+    started at its default activation, in equilibrium (``equilibrateMuscles``) or, without
+    ``equilibrate``, at its default fiber length as the 2017 reset leaves it, and integrated by a
+    Runge-Kutta-Merson Manager at ``accuracy``.
+
+    Returns arrays at ``times`` (s, increasing, > 0): ``tendon_force`` (N), ``fiber_length`` (m),
+    ``activation``, ``path_length`` (m); and the start: ``fiber_length0`` (m), ``activation0``."""
+    osim = _import_opensim()
+    full = _load_model(osim, osim_path or original.fetch())  # kept alive: ``source`` lives in it
+    names = [full.getMuscles().get(i).getName() for i in range(full.getMuscles().getSize())]
+    if muscle not in names:
+        raise KeyError(f"no muscle {muscle!r} in the model; it has {names}")
+    source = osim.Thelen2003Muscle.safeDownCast(full.getMuscles().get(muscle))
+    model = osim.Model()
+    model.setGravity(osim.Vec3(0))
+    block = osim.Body("block", 1.0, osim.Vec3(0), osim.Inertia(1, 1, 1, 0, 0, 0))
+    joint = osim.SliderJoint("slider", model.getGround(), osim.Vec3(0), osim.Vec3(0), block, osim.Vec3(0),
+                             osim.Vec3(0))
+    coordinate = joint.upd_coordinates(0)
+    coordinate.setDefaultValue(length_offset)
+    coordinate.setPrescribedFunction(osim.Sine(length_amplitude, 2 * np.pi * length_frequency, 0.0, length_offset))
+    coordinate.setDefaultIsPrescribed(True)
+    model.addBody(block)
+    model.addJoint(joint)
+    alone = osim.Thelen2003Muscle(muscle, source.getMaxIsometricForce(), source.getOptimalFiberLength(),
+                                  source.getTendonSlackLength(), source.getPennationAngleAtOptimalFiberLength())
+    for prop in ("max_contraction_velocity", "activation_time_constant", "deactivation_time_constant",
+                 "FmaxTendonStrain", "FmaxMuscleStrain", "KshapeActive", "KshapePassive", "Af", "Flen",
+                 "fv_linear_extrap_threshold", "maximum_pennation_angle", "minimum_activation"):
+        getattr(alone, "set_" + prop)(getattr(source, "get_" + prop)())
+    alone.setDefaultActivation(source.getDefaultActivation())
+    alone.setDefaultFiberLength(source.getDefaultFiberLength())
+    alone.addNewPathPoint("origin", model.getGround(), osim.Vec3(0))
+    alone.addNewPathPoint("insertion", block, osim.Vec3(0))
+    model.addForce(alone)
+    brain = osim.PrescribedController()
+    brain.addActuator(alone)
+    steps = osim.PiecewiseConstantFunction()
+    for t, u in excitation_steps:
+        steps.addPoint(float(t), float(u))
+    steps.addPoint(float(np.max(times)) + 1.0, float(excitation_steps[-1][1]))
+    brain.prescribeControlForActuator(muscle, steps)
+    model.addController(brain)
+    state = model.initSystem()
+    if equilibrate:
+        model.equilibrateMuscles(state)
+    start = (alone.getFiberLength(state), alone.getActivation(state))
+    manager = osim.Manager(model)
+    manager.setIntegratorMethod(osim.Manager.IntegratorMethod_RungeKuttaMerson)
+    manager.setIntegratorAccuracy(accuracy)
+    manager.setWriteToStorage(False)
+    manager.setPerformAnalyses(False)
+    manager.initialize(state)
+    out = {k: [] for k in ("tendon_force", "fiber_length", "activation", "path_length")}
+    for t in times:
+        s = manager.integrate(float(t))
+        model.realizeDynamics(s)
+        out["tendon_force"].append(alone.getTendonForce(s))
+        out["fiber_length"].append(alone.getFiberLength(s))
+        out["activation"].append(alone.getActivation(s))
+        out["path_length"].append(alone.getLength(s))
+    return {**{k: np.array(v) for k, v in out.items()}, "fiber_length0": start[0], "activation0": start[1]}

@@ -7,8 +7,9 @@ Prints one JSON line per episode (``episode``, ``seed``, ``distance_m``: pelvis 
 ``steps``: control steps of 10 ms, ``score``: sum of rewards, ``fell``, ``difficulty``, ...) and
 a final summary line (means, falls, ``steps_per_s``: control steps per second of the episodes,
 video rendering included). Episode e runs the graded course of seed S + e (``obstacles_2017``).
-Difficulty, obstacles, 2017 quirks, frame skip and episode length default to the settings saved
-in the policy (``meta["env"]``); another ``--difficulty`` is allowed and said so on stderr.
+Difficulty, obstacles, 2017 quirks, frame skip, episode length and physics default to the settings
+saved in the policy (``meta["env"]``; a policy that records no physics was trained on "mujoco");
+another ``--difficulty`` is allowed and said so on stderr, another ``--physics`` with a warning.
 
 Library use: ``make_env(policy)`` and ``run_episode(policy, env, seed, record=True)``.
 """
@@ -28,22 +29,31 @@ import numpy as np
 
 from l2r_jax.cpu_env import CpuRunEnv
 from l2r_jax.policy import Policy, PolicyFileError, load_policy
-from l2r_jax.task import CONTROL_DT, FALL_HEIGHT, EnvConfig
+from l2r_jax.task import CONTROL_DT, FALL_HEIGHT, PHYSICS, EnvConfig
 from l2r_jax.transform import N_OBSTACLES_AHEAD, transformed57_one
 
 _DEFAULTS = EnvConfig()
 
 
+POLICY_PHYSICS_BEFORE = "mujoco"  # the physics of policies whose file records none (made before the setting)
+
+
+def policy_physics(policy: Policy) -> str:
+    """The physics ``policy`` was trained on: its ``env.physics``, else ``POLICY_PHYSICS_BEFORE``."""
+    return policy.env.get("physics", POLICY_PHYSICS_BEFORE)
+
+
 def env_settings(policy: Policy, difficulty: int | None = None, max_obstacles: int | None = None,
-                 max_episode_steps: int | None = None) -> dict[str, Any]:
+                 max_episode_steps: int | None = None, physics: str | None = None) -> dict[str, Any]:
     """The env settings to run ``policy`` with: the given ones, else the policy's, else ``EnvConfig``'s.
-    Keys: difficulty, max_obstacles, quirks_2017, frame_skip, max_episode_steps. Raises ValueError."""
-    saved = policy.env
-    given = {"difficulty": difficulty, "max_obstacles": max_obstacles, "max_episode_steps": max_episode_steps}
+    Keys: difficulty, max_obstacles, quirks_2017, frame_skip, max_episode_steps, physics. Raises ValueError."""
+    saved = {**policy.env, "physics": policy_physics(policy)}
+    given = {"difficulty": difficulty, "max_obstacles": max_obstacles, "max_episode_steps": max_episode_steps,
+             "physics": physics}
     out = {}
     for key, fallback in (("difficulty", _DEFAULTS.difficulty), ("max_obstacles", _DEFAULTS.max_obstacles),
                           ("quirks_2017", _DEFAULTS.quirks_2017), ("frame_skip", 1),
-                          ("max_episode_steps", _DEFAULTS.max_episode_steps)):
+                          ("max_episode_steps", _DEFAULTS.max_episode_steps), ("physics", _DEFAULTS.physics)):
         value = given.get(key)
         out[key] = saved.get(key, fallback) if value is None else value
     k = out["frame_skip"]
@@ -51,7 +61,7 @@ def env_settings(policy: Policy, difficulty: int | None = None, max_obstacles: i
         raise ValueError(f"frame_skip must be an int >= 1, got {k!r}")
     if type(out["quirks_2017"]) is not bool:
         raise ValueError(f"quirks_2017 must be a bool, got {out['quirks_2017']!r}")
-    EnvConfig(**{k: out[k] for k in ("difficulty", "max_obstacles", "quirks_2017", "max_episode_steps")})
+    EnvConfig(**{k: out[k] for k in ("difficulty", "max_obstacles", "quirks_2017", "max_episode_steps", "physics")})
     return out
 
 
@@ -59,7 +69,7 @@ def make_env(policy: Policy, **overrides) -> CpuRunEnv:
     """A ``CpuRunEnv`` with ``env_settings(policy, **overrides)``; its ``frame_skip`` is set as an attribute."""
     s = env_settings(policy, **overrides)
     env = CpuRunEnv(difficulty=s["difficulty"], max_obstacles=s["max_obstacles"], quirks_2017=s["quirks_2017"],
-                    max_episode_steps=s["max_episode_steps"])
+                    max_episode_steps=s["max_episode_steps"], physics=s["physics"])
     env.frame_skip = s["frame_skip"]
     return env
 
@@ -97,7 +107,7 @@ def run_episode(policy: Policy, env: CpuRunEnv, seed: int, *, frame_skip: int | 
     prev, x0 = raw, raw[1]
     steps, score, done, info = 0, 0.0, False, {}
     if record:
-        raws, acts, rewards, activations, policy_obs = [raw], [], [], [env.data.act.copy()], []
+        raws, acts, rewards, activations, policy_obs = [raw], [], [], [env.activations()], []
     if callback is not None:
         callback(env)
     while not done:
@@ -114,7 +124,7 @@ def run_episode(policy: Policy, env: CpuRunEnv, seed: int, *, frame_skip: int | 
                 raws.append(raw)
                 acts.append(action)
                 rewards.append(r)
-                activations.append(env.data.act.copy())
+                activations.append(env.activations())
             if callback is not None:
                 callback(env)
             if done:
@@ -139,6 +149,8 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--difficulty", type=int, choices=(0, 1, 2), help="default: the policy's")
     p.add_argument("--max-obstacles", type=int, help="default: the policy's")
     p.add_argument("--max-episode-steps", type=int, help="control steps (10 ms); default: the policy's, else 1000")
+    p.add_argument("--physics", choices=PHYSICS,
+                   help=f"default: the policy's (its file's env.physics; {POLICY_PHYSICS_BEFORE!r} if it records none)")
     p.add_argument("--video", help="render the first episode to this .mp4 or .gif")
     p.add_argument("--plot", help="plot the first episode's joint angles and muscle activations to this .png")
     p.add_argument("--render-every", type=int, default=2,
@@ -173,9 +185,12 @@ def main(argv=None) -> int:
         return _fail(f"cannot read policy file {args.policy}: {e.strerror or e}")
     try:
         env = make_env(policy, difficulty=args.difficulty, max_obstacles=args.max_obstacles,
-                       max_episode_steps=args.max_episode_steps)
+                       max_episode_steps=args.max_episode_steps, physics=args.physics)
     except ValueError as e:
         return _fail(f"{args.policy}: {e}")
+    if env.config.physics != policy_physics(policy):
+        print(f"warning: running on the {env.config.physics} physics a policy trained on the "
+              f"{policy_physics(policy)} physics: distances are not comparable", file=sys.stderr)
     policy_difficulty = policy.env.get("difficulty")
     if args.difficulty is not None and policy_difficulty is not None and args.difficulty != policy_difficulty:
         print(f"note: running at difficulty {args.difficulty}; the policy was trained at difficulty "
@@ -213,7 +228,7 @@ def main(argv=None) -> int:
     total_steps = sum(r["steps"] for r in results)
     summary = {"summary": True, "episodes": len(results), "seed": args.seed, "difficulty": env.config.difficulty,
                "policy_difficulty": policy_difficulty, "max_obstacles": env.config.max_obstacles,
-               "frame_skip": env.frame_skip, "obs_layout": policy.obs_layout,
+               "frame_skip": env.frame_skip, "obs_layout": policy.obs_layout, "physics": env.config.physics,
                "mean_distance_m": float(dist.mean()), "std_distance_m": float(dist.std()),
                "mean_steps": total_steps / len(results), "mean_score": float(np.mean([r["score"] for r in results])),
                "falls": sum(r["fell"] for r in results), "wall_s": round(wall, 3),

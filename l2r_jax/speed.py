@@ -6,11 +6,9 @@ import time
 
 import jax
 import jax.numpy as jnp
-import mujoco
 import numpy as np
 
 import l2r_jax
-from l2r_jax import model as mdl
 
 
 def mjx_rate(env: l2r_jax.RunEnv, num_envs: int, steps: int, repeats: int = 3):
@@ -36,19 +34,32 @@ def mjx_rate(env: l2r_jax.RunEnv, num_envs: int, steps: int, repeats: int = 3):
     return num_envs * steps / best, compile_s, nonfinite
 
 
-def c_mujoco_rate(seconds: float = 3.0):
-    """Single-thread C MuJoCo control steps/s of the same MJCF, ligaments in numpy."""
-    m = mdl.build(0)
-    lay = mdl.layout(m)
-    ligaments = mdl.LigamentReader(lay)
-    d = mujoco.MjData(m)
-    n_sub = round(0.01 / m.opt.timestep)
+def c_mujoco_rate(seconds: float = 3.0, physics: str = "opensim"):
+    """Single-thread C MuJoCo control steps/s of ``CpuRunEnv`` (observation and reward included)."""
+    from l2r_jax.cpu_env import CpuRunEnv
+
+    env = CpuRunEnv(physics=physics)
     rng = np.random.default_rng(0)
+    env.reset(seed=0)
     steps, t0 = 0, time.perf_counter()
-    mujoco.mj_resetDataKeyframe(m, d, 0)
     while time.perf_counter() - t0 < seconds:
-        mdl.control_step(m, d, ligaments, rng.uniform(0, 1, m.nu), n_sub)
+        _, _, done, _ = env.step(rng.uniform(0, 1, 18))
         steps += 1
-        if d.qpos[lay.qpos[2]] < 0.65:
-            mujoco.mj_resetDataKeyframe(m, d, 0)
+        if done:
+            env.reset(seed=steps)
     return steps / (time.perf_counter() - t0)
+
+
+def nonfinite_count(env: l2r_jax.RunEnv, num_envs: int, steps: int, seed: int = 0) -> tuple[int, int]:
+    """(control steps run, steps whose physics went non-finite) of ``steps`` batched random-excitation
+    control steps of ``num_envs`` auto-resetting envs (a non-finite step ends its own episode)."""
+    @jax.jit
+    def rollout(state, key):
+        def body(s, k):
+            s = jax.vmap(env.step)(s, jax.random.uniform(k, (num_envs, env.action_size)))
+            return s, jnp.sum(s.info["nonfinite_sim"] > 0)
+        return jax.lax.scan(body, state, jax.random.split(key, steps))
+
+    state = jax.jit(jax.vmap(env.reset))(jax.random.split(jax.random.PRNGKey(seed), num_envs))
+    _, counts = jax.block_until_ready(rollout(state, jax.random.PRNGKey(seed + 1)))
+    return num_envs * steps, int(np.sum(counts))

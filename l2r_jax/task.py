@@ -19,6 +19,7 @@ OBS_SIZE = 41
 # muscle 11 (glut_max_l) instead of iliopsoas_l (12).
 RIGHT_PSOAS, LEFT_PSOAS_2017, LEFT_PSOAS = 3, 11, 12
 MATMUL_PRECISIONS = {"float32": "float32", "default": None}  # -> jax.default_matmul_precision
+PHYSICS = ("opensim", "mujoco")  # EnvConfig.physics
 
 
 def check_matmul_precision(name: str, value) -> None:
@@ -42,6 +43,10 @@ class EnvConfig:
     # MJX only: matrix products of the physics and observation in "float32" (exact), or JAX's
     # "default" (TensorFloat32 on recent NVIDIA GPUs, e.g. H100: 10-bit mantissas; README, Fidelity)
     physics_precision: str = "float32"
+    # "opensim": OpenSim's Thelen muscles and Hunt-Crossley contact on MuJoCo's skeleton (l2r_jax.physics);
+    # "mujoco": MuJoCo's own rigid-tendon muscles and soft contacts (the physics before 2026-12-24)
+    physics: str = "opensim"
+    timestep: float | None = None  # physics step (s), a divisor of the 10 ms control step; None: the MJCF's 1.25 ms
 
     def __post_init__(self):
         if self.difficulty not in (0, 1, 2):
@@ -55,8 +60,22 @@ class EnvConfig:
             if v is not None and (not isinstance(v, int) or v < 1):
                 raise ValueError(f"{name} must be a positive int or None, got {v!r}")
         check_matmul_precision("physics_precision", self.physics_precision)
+        if self.physics not in PHYSICS:
+            raise ValueError(f"physics must be one of {PHYSICS}, got {self.physics!r}")
+        if self.timestep is not None:
+            substeps(self.timestep)
         if self.model_path is not None and not Path(self.model_path).is_file():
             raise ValueError(f"model_path {self.model_path!r} is not a file")
+
+
+def substeps(timestep) -> int:
+    """Physics steps per control step; ValueError unless ``timestep`` (s) divides CONTROL_DT."""
+    if not isinstance(timestep, (int, float)) or isinstance(timestep, bool) or not 0 < timestep <= CONTROL_DT:
+        raise ValueError(f"timestep must be a number of seconds in (0, {CONTROL_DT}], got {timestep!r}")
+    n = round(CONTROL_DT / timestep)
+    if abs(n * timestep - CONTROL_DT) > 1e-9:
+        raise ValueError(f"timestep {timestep} s does not divide the control step {CONTROL_DT} s")
+    return n
 
 
 def observation(xp, qpos, qvel, xpos, com, com_vel, course_obstacles, course_active, strength, layout):
@@ -102,6 +121,12 @@ def strength_scale(xp, nu: int, strength, quirks_2017: bool):
 
 PARKED_OBSTACLE = (0.0, -0.1, 0.0)  # (x, y, r) of an unused slot, as in the original
 UNUSED_RADIUS = 1e-6  # m: an unused slot's collision radius when radii reach the physics
+# The 2017 env's obstacle bodies (osim-rl run.py): mass 1e-4 kg, a contact sphere of radius 0.1 m
+# (every obstacle collided with it: quirk 2), a HuntCrossleyForce against the four foot spheres:
+# stiffness (N/m^2), dissipation (s/m), static, dynamic, viscous friction, transition velocity (m/s).
+OBSTACLE_MASS = 1e-4
+OBSTACLE_RADIUS_2017 = 0.1
+OBSTACLE_HUNT_CROSSLEY = (1e7, 1e-5, 0.0, 0.0, 0.0, 0.01)  # stiffness 1e6 / r at r = 0.1 m
 
 
 def fill_slots(xp, obstacles, n_slots: int):

@@ -46,7 +46,7 @@ from l2r_jax.checks import check_finite_floats
 from l2r_jax.evaluate import EPISODE_STEPS, eval_metric_names, make_evaluate
 from l2r_jax.interrupt import StopOnSignal
 from l2r_jax.system import append_system_record
-from l2r_jax.task import MATMUL_PRECISIONS, check_matmul_precision
+from l2r_jax.task import MATMUL_PRECISIONS, PHYSICS, check_matmul_precision
 from l2r_jax.transform import OBS_LAYOUTS
 from l2r_jax.wrappers import make_env, survival_shaped
 
@@ -86,9 +86,12 @@ class EnvSettings:
     quirks_2017: bool = True
     max_episode_steps: int = 1000
     physics_precision: str = "float32"  # or "default": JAX's (RunEnv's EnvConfig)
+    physics: str = "opensim"  # or "mujoco" (RunEnv's EnvConfig)
 
     def __post_init__(self):
         check_matmul_precision("env.physics_precision", self.physics_precision)
+        if self.physics not in PHYSICS:
+            raise ValueError(f"env.physics must be one of {PHYSICS}, got {self.physics!r}")
         if self.obs not in OBS_LAYOUTS:
             raise ValueError(f"env.obs must be one of {sorted(OBS_LAYOUTS)}, got {self.obs!r}")
         if self.frame_skip < 1:
@@ -253,11 +256,12 @@ OFFPOLICY_ADDED = {"alive_bonus": 0.0, "fall_penalty": 0.0, "ou_sigma_spread": F
 
 def saved_config(run_dir: str | Path) -> dict[str, Any]:
     """``run_dir/config.json``, with the values that runs from before a setting trained with:
-    one device, JAX's default matmul precision for the networks and the physics, noise-free
-    evaluations, and for DDPG and NAF (an ``algo`` with ``ou_sigma``) ``OFFPOLICY_ADDED``."""
+    one device, JAX's default matmul precision for the networks and the physics, MuJoCo's own
+    muscles and contacts (``env.physics``), noise-free evaluations, and for DDPG and NAF (an
+    ``algo`` with ``ou_sigma``) ``OFFPOLICY_ADDED``."""
     saved = {"devices": 1, "network_precision": "default", "eval_action_noise": 0.0,
              **json.loads((Path(run_dir) / "config.json").read_text())}
-    saved["env"] = {"physics_precision": "default", **saved.get("env", {})}
+    saved["env"] = {"physics_precision": "default", "physics": "mujoco", **saved.get("env", {})}
     if "ou_sigma" in saved.get("algo", {}):
         saved["algo"] = {**OFFPOLICY_ADDED, **saved["algo"]}
     return saved
@@ -304,7 +308,7 @@ def _env(cfg: TrainConfig, auto_reset: bool):
     e = cfg.env
     return make_env(obs=e.obs, frame_skip=e.frame_skip, difficulty=e.difficulty, max_obstacles=e.max_obstacles,
                     quirks_2017=e.quirks_2017, max_episode_steps=e.max_episode_steps, auto_reset=auto_reset,
-                    physics_precision=e.physics_precision)
+                    physics_precision=e.physics_precision, physics=e.physics)
 
 
 def export_policy(path: Path, cfg: TrainConfig, agent, agent_state, normalizer, info: dict):

@@ -12,6 +12,7 @@ import pytest
 
 from l2r_jax import model as mdl
 from l2r_jax.cpu_env import CpuRunEnv
+from l2r_jax.physics import PENDING_IMPULSE
 from l2r_jax.obstacles import obstacles_2017
 from l2r_jax.task import observation, reward
 
@@ -52,14 +53,21 @@ def test_follows_the_mjx_env_on_a_graded_course(round2):
     np.testing.assert_allclose(rewards_cpu[:10], rewards_mjx, atol=1e-4)
 
 
-def test_strength_and_radius_follow_the_course():
-    env = CpuRunEnv(difficulty=2, max_obstacles=3, quirks_2017=False)
+@pytest.mark.parametrize("physics", ["opensim", "mujoco"])
+def test_strength_and_radius_follow_the_course(physics):
+    env = CpuRunEnv(difficulty=2, max_obstacles=3, quirks_2017=False, physics=physics)
     force0 = env.model.actuator_gainprm[:, 2].copy()
     env.reset(obstacles=[[2.0, 0.0, 0.03]], strength=[0.6, 0.8])
-    ratio = env.model.actuator_gainprm[:, 2] / force0
-    assert ratio[12] == pytest.approx(0.6) and ratio[3] == pytest.approx(0.8) and ratio[11] == 1
+    expected = np.ones(18)
+    expected[12], expected[3] = 0.6, 0.8  # iliopsoas_l, iliopsoas_r without the 2017 quirk
+    np.testing.assert_allclose(env.strength_scale, expected)
+    if physics == "mujoco":
+        np.testing.assert_allclose(env.model.actuator_gainprm[:, 2] / force0, expected)
+    else:
+        np.testing.assert_allclose(env.data.userdata[PENDING_IMPULSE], expected @ env.stepper.physics.reset_impulse)
     assert env.model.geom_size[env.layout.obstacle_geoms[0], 0] == pytest.approx(0.03)
     env.reset(obstacles=[[2.0, 0.0, 0.03]], strength=[1.0, 1.0])  # a new course restores the forces
+    np.testing.assert_allclose(env.strength_scale, 1.0)
     np.testing.assert_allclose(env.model.actuator_gainprm[:, 2], force0)
 
 

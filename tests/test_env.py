@@ -14,6 +14,9 @@ import pytest
 
 import l2r_jax
 from l2r_jax import model as mdl
+from l2r_jax import contact
+from l2r_jax import physics as physics_module
+from l2r_jax.cpu_env import CpuRunEnv
 from l2r_jax.obstacles import obstacles_2017
 
 from conftest import NUM_ENVS, zeros_action
@@ -30,27 +33,31 @@ def test_implements_brax_env(flat):
     assert env.n_substeps * env.mj_model.opt.timestep == pytest.approx(0.01)
 
 
-def dot_precisions(jaxpr) -> list:
-    """The ``precision`` of every matrix product in a jaxpr, sub-jaxprs (scan, cond, ...) included."""
+def dot_precisions(jaxpr, skip=()) -> list:
+    """The ``precision`` of every matrix product in a jaxpr, sub-jaxprs (scan, cond, ...) included,
+    but for those inside the primitives named in ``skip``."""
     out = []
     for eqn in jaxpr.eqns:
         if eqn.primitive.name == "dot_general":
             out.append(eqn.params["precision"])
-        for sub in jax.extend.core.jaxprs_in_params(eqn.params):
-            out += dot_precisions(sub)
+        if eqn.primitive.name not in skip:
+            for sub in jax.extend.core.jaxprs_in_params(eqn.params):
+                out += dot_precisions(sub, skip)
     return out
 
 
 def test_physics_matrix_products_are_exact_float32_unless_asked_otherwise(flat):
     """On an H100 JAX's default precision multiplies float32 matrices in TensorFloat32 (10-bit
-    mantissas); RunEnv asks for full float32 in reset and step, auto-reset included."""
+    mantissas); RunEnv asks for full float32 in reset and step, auto-reset included. With
+    "default", only ``jnp.linalg.solve``'s own products (its custom_linear_solve) stay exact."""
     highest = (jax.lax.Precision.HIGHEST, jax.lax.Precision.HIGHEST)
     state = flat.env.reset(jax.random.PRNGKey(0))
     step = dot_precisions(jax.make_jaxpr(flat.env.step)(state, jnp.zeros(18)).jaxpr)
     reset = dot_precisions(jax.make_jaxpr(flat.env.reset)(jax.random.PRNGKey(0)).jaxpr)
     assert len(step) > 10 and set(step) == {highest} and set(reset) <= {highest}
     fast = l2r_jax.RunEnv(physics_precision="default")
-    assert highest not in dot_precisions(jax.make_jaxpr(fast.step)(state, jnp.zeros(18)).jaxpr)
+    fast_step = dot_precisions(jax.make_jaxpr(fast.step)(state, jnp.zeros(18)).jaxpr, skip=("custom_linear_solve",))
+    assert len(fast_step) > 10 and highest not in fast_step
     with pytest.raises(ValueError, match="physics_precision must be one of"):
         l2r_jax.RunEnv(physics_precision="tf32")
 
@@ -128,14 +135,14 @@ def random_excitations(steps):
 
 
 def c_mujoco_qpos(env, actions):
-    """qpos after each control step of C MuJoCo (float64) from the default pose."""
-    m = env.mj_model
-    d = mujoco.MjData(m)
-    mujoco.mj_resetDataKeyframe(m, d, 0)
-    ligaments, qpos = mdl.LigamentReader(env.layout), []
+    """qpos after each control step of C MuJoCo (float64, ``CpuRunEnv`` of ``env``'s settings) from
+    the 2017 reset without obstacles, the fall included."""
+    cpu = CpuRunEnv(env.config)
+    cpu.reset(obstacles=np.zeros((0, 3)))
+    qpos = []
     for a in actions:
-        mdl.control_step(m, d, ligaments, a, env.n_substeps)
-        qpos.append(d.qpos.copy())
+        cpu.step(a)
+        qpos.append(cpu.data.qpos.copy())
     return np.array(qpos)
 
 
@@ -153,10 +160,10 @@ np.save(sys.argv[2], np.asarray(qpos))
 """
 
 
-def test_mjx_agrees_with_c_mujoco_over_100_control_steps_in_float64(tmp_path, flat_no_reset):
-    """Same model, same law: in float64 MJX follows C MuJoCo to rounding over 1 s of random
-    excitation (in a subprocess: x64 is fixed when JAX starts)."""
-    actions = random_excitations(100)
+def test_mjx_agrees_with_c_mujoco_over_130_control_steps_in_float64(tmp_path, flat_no_reset):
+    """Same model, same law: in float64 MJX follows C MuJoCo to rounding over 1.3 s of random
+    excitation, the fall at 1.18 s included (in a subprocess: x64 is fixed when JAX starts)."""
+    actions = random_excitations(130)
     np.save(tmp_path / "actions.npy", actions)
     subprocess.run([sys.executable, "-c", FLOAT64_SCRIPT, str(tmp_path / "actions.npy"), str(tmp_path / "qpos.npy")],
                    check=True, cwd=Path(__file__).parent.parent)
@@ -167,17 +174,16 @@ def test_mjx_agrees_with_c_mujoco_over_100_control_steps_in_float64(tmp_path, fl
 
 
 def test_mjx_in_float32_stays_close_to_c_mujoco_until_the_fall(flat_no_reset):
-    """float32 rounding, amplified by the stiff knee equalities and contacts: measured 6.6e-3 (m or
-    rad) at most before the fall (step 72), a transient of the right ankle angle at step 39 (this
-    seed; seeds 1, 2: 9.9e-3, 6.6e-3; 2026-12-18, either XLA:CPU emitter). 200 steps: the shape of
-    the passive fall's rollout, so that its compiled program serves."""
+    """float32 rounding only: measured 1.35e-6 (m or rad) at most before the fall (step 118; seeds
+    1, 2: 1.6e-6, 1.5e-6), the OpenSim-like physics having no stiff constraint but the knees'.
+    200 steps: the shape of the passive fall's rollout, so that its compiled program serves."""
     actions = random_excitations(200)
     _, traj = flat_no_reset.rollout(first(flat_no_reset.reset_batch(n=1)), jnp.asarray(actions, jnp.float32))
     qpos_c = c_mujoco_qpos(flat_no_reset.env, actions)
     err = np.abs(qpos_c - np.asarray(traj.pipeline_state.qpos, float)).max(axis=1)
     fall = np.argmax(qpos_c[:, 1] < 0.65)
-    assert fall > 30
-    assert err[:10].max() < 1e-3 and err[:fall].max() < 0.03, err[:fall].max()
+    assert fall > 100
+    assert err[:10].max() < 1e-5 and err[:fall].max() < 1e-4, err[:fall].max()
 
 
 def test_step_limit_truncates_the_episode(flat, flat_no_reset):
@@ -268,13 +274,20 @@ def test_fewer_obstacles_than_slots_park_the_rest(round2):
 
 
 @pytest.mark.parametrize("quirks, left_muscle", [(True, 11), (False, 12)])
-def test_left_psoas_strength_goes_to_muscle_11_under_the_2017_quirk(quirks, left_muscle):
-    env = l2r_jax.RunEnv(difficulty=2, max_obstacles=3, quirks_2017=quirks)
+@pytest.mark.parametrize("physics", ["opensim", "mujoco"])
+def test_left_psoas_strength_goes_to_muscle_11_under_the_2017_quirk(quirks, left_muscle, physics):
+    env = l2r_jax.RunEnv(difficulty=2, max_obstacles=3, quirks_2017=quirks, physics=physics)
     course = env.make_course(obstacles=np.zeros((3, 3)), strength=[0.6, 0.8])
-    f0 = env.mjx_model.actuator_gainprm[:, 2]
-    scaled = np.asarray(env._model_for(course).actuator_gainprm[:, 2] / f0)
     expected = np.ones(18)
     expected[left_muscle], expected[3] = 0.6, 0.8
+    if physics == "mujoco":
+        f0 = env.mjx_model.actuator_gainprm[:, 2]
+        scaled = np.asarray(env._model_for(course).actuator_gainprm[:, 2] / f0)
+    else:  # the scale the muscles' tendon force gets, and the reset impulse's
+        scaled = np.asarray(env._strength_scale(course))
+        state = env.reset(jax.random.PRNGKey(0), obstacles=np.zeros((3, 3)), strength=[0.6, 0.8])
+        np.testing.assert_allclose(state.pipeline_state.userdata[physics_module.PENDING_IMPULSE],
+                                   scaled @ env.physics.reset_impulse, rtol=1e-5)
     np.testing.assert_allclose(scaled, expected, rtol=1e-6)
 
 
@@ -287,8 +300,9 @@ def test_obstacles_collide_as_r01_under_the_2017_quirk(quirks, radius):
 
 
 def test_parked_obstacle_slot_just_touches_the_toes():
-    """Spec: a slot parked at (0, -0.1) colliding as r = 0.1 touches the toes by about 0.07 mm."""
-    m = mdl.build(1)
+    """Spec: a slot parked at (0, -0.1) colliding as r = 0.1 touches the toes by about 0.07 mm: in
+    the MuJoCo physics a contact of that depth; in the OpenSim-like one its Hertz force (< 1 N)."""
+    m = mdl.build(1, physics="mujoco")
     d = mujoco.MjData(m)
     mujoco.mj_resetDataKeyframe(m, d, 0)
     d.mocap_pos[0] = [0.0, -0.1, 0.0]
@@ -297,6 +311,15 @@ def test_parked_obstacle_slot_just_touches_the_toes():
     dists = [d.contact[i].dist for i in range(d.ncon) if obstacle in (d.contact[i].geom1, d.contact[i].geom2)]
     assert len(dists) == 2  # both toes, nothing else
     assert all(-2e-4 < x < 0 for x in dists), dists
+    cpu = CpuRunEnv(difficulty=1, max_obstacles=1)
+    cpu.reset(obstacles=np.zeros((0, 3)))  # the slot parked
+    centres = cpu.data.geom_xpos[cpu.stepper.physics.sphere_geoms]
+    depth = 0.1 + cpu.stepper.physics.sphere_radius - np.linalg.norm(centres - [0.0, -0.1, 0.0], axis=1)
+    assert (depth > 0).tolist() == [False, True, False, True] and np.all(depth[[1, 3]] < 2e-4), depth
+    force, _ = contact.obstacle_contacts(np, cpu.stepper.physics.obstacle, centres, cpu.stepper.physics.sphere_radius,
+                                         cpu.stepper._sphere_jacobians(cpu.data), np.zeros(cpu.model.nv),
+                                         np.array([[0.0, -0.1]]), np.array([0.1]))
+    assert 0 < np.abs(force).max() < 1.0
 
 
 def test_nan_actions_are_zero_and_counted(flat):

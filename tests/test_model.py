@@ -1,11 +1,15 @@
-"""The MJCF model: structure, kinematics, ligaments, contact, and its conversion from the .osim."""
+"""The MJCF model: structure, kinematics, ligaments, contact, and its conversion from the .osim.
+
+Most of it is physics-independent (skeleton, ligaments); ``mj`` builds it for the MuJoCo physics,
+whose muscles, tendons and contact pairs the MJCF also holds; the OpenSim-like physics' build
+drops those (tests at the end)."""
 
 import mujoco
 import numpy as np
 import pytest
 from mujoco import mjx
 
-from l2r_jax import convert, model as mdl, osim
+from l2r_jax import convert, model as mdl, osim, physics
 from l2r_jax.names import MUSCLE_NAMES
 
 # Default-pose body origins and centre of mass measured in OpenSim 4.6 (runenv-2017 spec), m.
@@ -18,7 +22,7 @@ OPENSIM_COM = (-0.0697, 0.9708)
 
 @pytest.fixture(scope="module")
 def mj():
-    m = mdl.build(0)
+    m = mdl.build(0, physics="mujoco")
     d = mujoco.MjData(m)
     mujoco.mj_resetDataKeyframe(m, d, 0)
     mujoco.mj_forward(m, d)
@@ -160,7 +164,7 @@ def test_default_start_is_stable_without_excitation(mj):
 
 
 def test_obstacles_collide_only_with_the_feet():
-    m = mdl.build(3)
+    m = mdl.build(3, physics="mujoco")
     lay = mdl.layout(m)
     assert len(lay.obstacle_mocap) == 3
     pairs = {frozenset((mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_GEOM, a), mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_GEOM, b)))
@@ -261,3 +265,27 @@ def test_com_velocity_equals_mujocos_subtree_velocity(mj):
     v = mdl.com_velocity(np, d.cvel[b], d.xipos[b], d.subtree_com[root], m.body_mass[b])
     assert np.linalg.norm(d.subtree_linvel[root]) > 0.05
     np.testing.assert_allclose(v, d.subtree_linvel[root], atol=1e-10)
+
+
+def test_opensim_physics_build_leaves_muscles_tendons_and_contacts_to_l2r_jax():
+    m = mdl.build(3)  # physics="opensim", the default
+    assert (m.nu, m.na, m.ntendon, m.npair) == (0, 0, 0, 0)
+    assert m.nuserdata == physics.USERDATA_SIZE
+    assert m.nv == 13 and m.neq == 4  # the skeleton and the knee equalities stay MuJoCo's
+    assert len(mdl.layout(m).obstacle_mocap) == 3
+    with pytest.raises(ValueError, match="physics must be one of"):
+        mdl.build(0, physics="bullet")
+
+
+def test_custom_data_holds_the_opensim_physics(mj):
+    """The converter's Thelen parameters, polynomial paths and contact materials, as read back."""
+    p = physics.Physics.from_model(mdl.build(0))
+    assert p.muscles.size == 18 and p.paths.size == 18
+    np.testing.assert_allclose(p.muscles.max_isometric_force[:9], [4105.465574, 557.11475409836, 3337.583607,
+                                                                   2697.344262, 2191.74098360656, 9593.95082,
+                                                                   4690.57377, 7924.996721, 2116.818162], rtol=1e-8)
+    np.testing.assert_allclose(p.muscles.default_fiber_length, 0.1)  # the Muscle default, not l_opt
+    np.testing.assert_allclose(p.muscles.fmax_tendon_strain[6:8], 0.1)  # gastroc, soleus
+    assert p.ground.static_friction == p.ground.dynamic_friction == pytest.approx(0.8)
+    assert p.ground.transition_velocity == pytest.approx(0.1)
+    assert p.obstacle.dissipation == pytest.approx(1e-5) and p.obstacle.dynamic_friction == 0.0

@@ -28,7 +28,7 @@ WARMUP = 2 * NUM_ENVS  # env steps of the driver's normalizer warm-up
 BONUS = 0.01  # m per env step survived, the driver's alive bonus
 EPISODE = 20  # control steps
 ENV_SETTINGS = {"difficulty": 0, "max_obstacles": 3, "obs": "transformed57", "frame_skip": 2, "quirks_2017": True,
-                "max_episode_steps": EPISODE, "physics_precision": "float32"}
+                "max_episode_steps": EPISODE, "physics_precision": "float32", "physics": "opensim"}
 
 
 def finite(tree):

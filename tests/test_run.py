@@ -19,7 +19,7 @@ from l2r_jax.transform import OBS_LAYOUTS, transformed_observation
 ROOT = Path(__file__).resolve().parent.parent
 # subprocess.run forks and execs at once: safe, though JAX (once initialized) warns of any fork.
 pytestmark = pytest.mark.filterwarnings("ignore:os.fork\\(\\) was called:RuntimeWarning")
-ROUND2 = {"difficulty": 2, "max_obstacles": 10, "quirks_2017": True, "max_episode_steps": 1000}
+ROUND2 = {"difficulty": 2, "max_obstacles": 10, "quirks_2017": True, "max_episode_steps": 1000, "physics": "opensim"}
 FRAME_SKIP = 2
 
 
@@ -263,10 +263,10 @@ def mjx_closed_loop():
 def test_same_trajectory_as_the_mjx_env(policy_files, mjx_closed_loop, seed):
     """Closed loop on both sides, one policy per layout; MJX float32 vs C MuJoCo float64.
 
-    Measured over 100 control steps (seeds 0, 1, 2, 5, both layouts): positions agree to 1.5e-3
-    (m, rad), pelvis x, y to 4.3e-4 m, velocities to 0.05 (m/s, rad/s), excitations to 4.5e-3,
-    rewards per agent step to 1e-4 m, and the fall comes in the same agent step; the bounds are
-    3x or more those. The gaps jump at contact events, and grow fastest just before the fall.
+    Measured over 100 control steps (seeds 0, 1, 2, 5, both layouts; the OpenSim-like physics):
+    positions agree to 2.9e-4 (m, rad), pelvis x, y to 1.7e-4 m, velocities to 1.1e-3 (m/s, rad/s),
+    excitations to 4.5e-5, policy observations to 1.1e-3, rewards per agent step to 1.3e-5 m; the
+    bounds are 3x or more those.
     """
     run, params = mjx_closed_loop
     policies = {layout: load_policy(path) for layout, path in policy_files.items()}
@@ -283,15 +283,15 @@ def test_same_trajectory_as_the_mjx_env(policy_files, mjx_closed_loop, seed):
         raw_c = t["raw_obs"][FRAME_SKIP::FRAME_SKIP][:COMPARED]  # after each agent step
         raw_m = raw_m[:COMPARED]
         np.testing.assert_allclose(t["policy_obs"][0], obs_m[0, :policy.obs_size], atol=1e-5, err_msg="at the reset")
-        np.testing.assert_allclose(raw_c[:, 1:3], raw_m[:, 1:3], atol=2e-3, err_msg=f"{layout}: pelvis x, y")
-        np.testing.assert_allclose(raw_c[:, ~velocity], raw_m[:, ~velocity], atol=5e-3, err_msg=f"{layout}: positions")
-        np.testing.assert_allclose(raw_c[:, velocity], raw_m[:, velocity], atol=0.15, err_msg=f"{layout}: velocities")
-        np.testing.assert_allclose(t["actions"][::FRAME_SKIP][:COMPARED], act_m[:COMPARED], atol=1.5e-2,
+        np.testing.assert_allclose(raw_c[:, 1:3], raw_m[:, 1:3], atol=6e-4, err_msg=f"{layout}: pelvis x, y")
+        np.testing.assert_allclose(raw_c[:, ~velocity], raw_m[:, ~velocity], atol=1e-3, err_msg=f"{layout}: positions")
+        np.testing.assert_allclose(raw_c[:, velocity], raw_m[:, velocity], atol=5e-3, err_msg=f"{layout}: velocities")
+        np.testing.assert_allclose(t["actions"][::FRAME_SKIP][:COMPARED], act_m[:COMPARED], atol=2e-4,
                                    err_msg=f"{layout}: actions")
-        np.testing.assert_allclose(t["policy_obs"][:COMPARED], obs_m[:COMPARED, :policy.obs_size], atol=0.15,
+        np.testing.assert_allclose(t["policy_obs"][:COMPARED], obs_m[:COMPARED, :policy.obs_size], atol=5e-3,
                                    err_msg=f"{layout}: policy observations")
         agent_rewards = np.add.reduceat(t["rewards"], np.arange(0, cpu["steps"], FRAME_SKIP))
-        np.testing.assert_allclose(agent_rewards[:COMPARED], rew_m[:COMPARED], atol=5e-4)
+        np.testing.assert_allclose(agent_rewards[:COMPARED], rew_m[:COMPARED], atol=5e-5)
         cpu_end = math.ceil(cpu["steps"] / FRAME_SKIP)  # agent steps until the fall
         mjx_end = int(np.argmax(done_m > 0)) + 1 if done_m.any() else None
         if cpu_end <= AGENT_STEPS - 1:

@@ -506,7 +506,7 @@ def test_deleting_resume_on_the_command_line_takes_no_run_settings(tmp_path):
     assert train.with_run_settings([f"~resume={tmp_path}", "seed=1"]) == [f"~resume={tmp_path}", "seed=1"]
     assert train.with_run_settings([f"+resume={tmp_path}"]) == [  # with saved_config's defaults of older runs
         "network_precision='default'", "eval_action_noise=0.0", "num_envs=8", "env.physics_precision='default'",
-        f"+resume={tmp_path}"]
+        "env.physics='mujoco'", f"+resume={tmp_path}"]
 
 
 def test_resume_refuses_a_run_whose_algorithm_settings_match_no_algorithm(tmp_path):

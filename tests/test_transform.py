@@ -345,9 +345,9 @@ def test_frame_skip_3_equals_three_steps_of_the_same_action(walk, transformed):
     np.testing.assert_allclose(out.reward, summed(lambda p: p.reward), atol=1e-6)
     np.testing.assert_allclose(out.metrics["reward/progress"], summed(lambda p: p.metrics["reward/progress"]), atol=1e-6)
     np.testing.assert_allclose(out.metrics["pelvis_x"], pick(lambda p: p.metrics["pelvis_x"]), atol=1e-6)
-    for key in ("terminal_obs", "raw_obs", "steps"):
-        np.testing.assert_allclose(out.info[key], pick(lambda p: p.info[key]), atol=1e-5, err_msg=key)
-    np.testing.assert_allclose(out.obs, pick(lambda p: p.obs), atol=1e-5)
+    for key in ("terminal_obs", "raw_obs", "steps"):  # two XLA programs, float32: velocities differ by up to 8e-5 rad/s
+        np.testing.assert_allclose(out.info[key], pick(lambda p: p.info[key]), atol=2e-4, err_msg=key)
+    np.testing.assert_allclose(out.obs, pick(lambda p: p.obs), atol=2e-4)
     np.testing.assert_allclose(out.pipeline_state.qpos, pick(lambda p: p.pipeline_state.qpos), atol=1e-6)
 
 
