@@ -23,21 +23,23 @@ import numpy as np
 from l2r_jax import fidelity
 from l2r_jax import model as mdl
 from l2r_jax.cpu_env import CpuRunEnv
-from l2r_jax.physics import NEWTON_ITERATIONS, TRANSIENT_SECONDS, Physics
+from l2r_jax.physics import NEWTON_ITERATIONS, TIMESTEP, TRANSIENT_SECONDS, Physics
 from l2r_jax.reference import ReferenceEnv
 from l2r_jax.task import CONTROL_DT, FALL_HEIGHT
 
 CHOICES = [  # (label, timestep s, Newton iterations, transient s)
-    ("defaults", None, NEWTON_ITERATIONS, TRANSIENT_SECONDS),
-    ("1 Newton iteration", None, 1, TRANSIENT_SECONDS),
-    ("4 Newton iterations", None, 4, TRANSIENT_SECONDS),
-    ("no reset transient", None, NEWTON_ITERATIONS, 0.0),
-    ("reset transient 0.5 ms", None, NEWTON_ITERATIONS, 5e-4),
-    ("physics step 1 ms", 1e-3, NEWTON_ITERATIONS, TRANSIENT_SECONDS),
+    ("defaults", TIMESTEP, NEWTON_ITERATIONS, TRANSIENT_SECONDS),
+    ("1 Newton iteration", TIMESTEP, 1, TRANSIENT_SECONDS),
+    ("3 Newton iterations", TIMESTEP, 3, TRANSIENT_SECONDS),
+    ("no reset transient", TIMESTEP, NEWTON_ITERATIONS, 0.0),
+    ("reset transient 0.2 ms", TIMESTEP, NEWTON_ITERATIONS, 2e-4),
+    ("reset transient 1 ms", TIMESTEP, NEWTON_ITERATIONS, 1e-3),
+    ("physics step 1.25 ms", 1.25e-3, NEWTON_ITERATIONS, TRANSIENT_SECONDS),
     ("physics step 2 ms", 2e-3, NEWTON_ITERATIONS, TRANSIENT_SECONDS),
-    ("physics step 2.5 ms", 2.5e-3, NEWTON_ITERATIONS, TRANSIENT_SECONDS),
+    ("physics step 10/3 ms", 1e-2 / 3, NEWTON_ITERATIONS, TRANSIENT_SECONDS),
+    ("physics step 5 ms", 5e-3, NEWTON_ITERATIONS, TRANSIENT_SECONDS),
 ]
-TIMESTEPS = (1e-3, 1.25e-3, 2e-3, 2.5e-3)
+TIMESTEPS = (1.25e-3, 2e-3, 2.5e-3, 1e-2 / 3, 5e-3)
 
 
 def make_env(timestep, newton_iterations, transient_seconds) -> CpuRunEnv:

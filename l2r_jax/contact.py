@@ -90,8 +90,9 @@ def apply_early_return(xp, in_contact, normal):
 # Jacobian of its centre's velocity and its body's angular velocity (nv columns), so that a force
 # (Fx, Fy) at a point p of the body maps to the generalized force Jx(p)^T Fx + Jy(p)^T Fy with
 # Jx(p) = J_x - (p - c)_y J_omega and Jy(p) = J_y + (p - c)_x J_omega. Each function returns that
-# generalized force (nv,) and the damping matrix (nv, nv) -d(force)/d(qvel) of the velocity
-# terms (the dissipation and the friction ramp), for a step implicit in them.
+# generalized force (nv,), the damping matrix (nv, nv) -d(force)/d(qvel) of the velocity terms (the
+# dissipation and the friction ramp) and the stiffness matrix (nv, nv) -d(force)/d(qpos) of the
+# normal forces, for a step implicit in both.
 
 
 def friction_slope(xp, material: Material, normal, slip_speed):
@@ -106,49 +107,63 @@ def friction_slope(xp, material: Material, normal, slip_speed):
 def ground_contacts(xp, material: Material, centres, radius, jac, qvel, sets: int):
     """Foot spheres against the ground half-space y < 0, with Simbody's early return per contact set.
 
-    centres: (n, 3) sphere centres (m); radius: (n,) (m); jac: (n, 3, nv); qvel: (nv,). The spheres
-    come in ``sets`` contact sets of equal size, in Simbody's order within each (heel before toe).
-    Returns (generalized force (nv,), damping (nv, nv), vertical force on each sphere (n,) (N)).
-    The contact point lies under the centre, halfway down the penetration."""
-    depth = radius - centres[:, 1]
+    centres: (..., n, 3) sphere centres (m); radius: (n,) (m); jac: (..., n, 3, nv); qvel: (..., nv).
+    The spheres come in ``sets`` contact sets of equal size, in Simbody's order within each (heel
+    before toe). Returns (generalized force (..., nv), damping (..., nv, nv), stiffness (..., nv, nv),
+    vertical force on each sphere (..., n) (N)). The contact point lies under the centre, halfway
+    down the penetration."""
+    depth = radius - centres[..., 1]
     lever = radius - 0.5 * depth  # height of the centre above the contact point
-    jx = jac[:, 0] + lever[:, None] * jac[:, 2]
-    jy = jac[:, 1]
-    vx, vy = jx @ qvel, jy @ qvel
+    jx = jac[..., 0, :] + lever[..., None] * jac[..., 2, :]  # (..., n, nv)
+    jy = jac[..., 1, :]
+    vx, vy = xp.einsum("...nv,...v->...n", jx, qvel), xp.einsum("...nv,...v->...n", jy, qvel)
     in_contact = depth > 0.0
     hertz = hertz_force(xp, material, radius, depth)
     normal = hertz * (1.0 + 1.5 * material.dissipation * -vy)
-    keep = apply_early_return(xp, in_contact.reshape(sets, -1), normal.reshape(sets, -1)).reshape(-1)
+    shape = in_contact.shape[:-1] + (sets, -1)
+    keep = apply_early_return(xp, in_contact.reshape(shape), normal.reshape(shape)).reshape(in_contact.shape)
     on = in_contact & keep
     normal = xp.where(on, normal, 0.0)
     slip = xp.abs(vx)
     fx = -xp.sign(vx) * friction_force(xp, material, normal, slip)
-    force = jx.T @ fx + jy.T @ normal
+    force = xp.einsum("...nv,...n->...v", jx, fx) + xp.einsum("...nv,...n->...v", jy, normal)
     damp_y = xp.where(on, 1.5 * material.dissipation * hertz, 0.0)
     damp_x = xp.where(on, friction_slope(xp, material, normal, slip), 0.0)
-    damping = (jy.T * damp_y) @ jy + (jx.T * damp_x) @ jx
-    return force, damping, normal
+    damping = _gram(xp, jy, damp_y) + _gram(xp, jx, damp_x)
+    stiffness = _gram(xp, jy, 1.5 * normal / xp.maximum(depth, 1e-12))  # d f / d depth of d^(3/2)
+    return force, damping, stiffness, normal
+
+
+def _gram(xp, rows, weights):
+    """sum_r weights_r rows_r^T rows_r: (..., nv, nv) from rows (..., r, nv) and weights (..., r)."""
+    return xp.swapaxes(rows * weights[..., None], -1, -2) @ rows
 
 
 def obstacle_contacts(xp, material: Material, centres, radius, jac, qvel, obstacles, obstacle_radius):
     """Foot spheres against fixed obstacle spheres centred in the plane z = 0 (no friction).
 
-    obstacles: (k, 2) centres (x, y) (m); obstacle_radius: (k,) (m); the rest as ``ground_contacts``.
-    Sphere-sphere contact in 3-D (the feet sit at z = +-0.09 m). Simbody's early return needs a
-    dissipation term below -1, unreachable with the obstacles' c = 1e-5 s/m short of separation
-    speeds near 7e4 m/s: not modelled here. Returns (generalized force (nv,), damping (nv, nv))."""
-    delta = centres[None, :, :] - xp.concatenate([obstacles, xp.zeros_like(obstacles[:, :1])], axis=1)[:, None, :]
-    dist = xp.sqrt(xp.sum(delta * delta, axis=-1))  # (k, n)
-    depth = obstacle_radius[:, None] + radius[None, :] - dist
+    obstacles: (..., k, 2) centres (x, y) (m); obstacle_radius: (..., k) (m); the rest as
+    ``ground_contacts``. Sphere-sphere contact in 3-D (the feet sit at z = +-0.09 m). Simbody's early
+    return needs a dissipation term below -1, unreachable with the obstacles' c = 1e-5 s/m short of
+    separation speeds near 7e4 m/s: not modelled here. Returns (generalized force (..., nv),
+    damping (..., nv, nv), stiffness (..., nv, nv))."""
+    planar = xp.concatenate([obstacles, xp.zeros_like(obstacles[..., :1])], axis=-1)  # (..., k, 3)
+    delta = centres[..., None, :, :] - planar[..., :, None, :]  # (..., k, n, 3)
+    dist = xp.sqrt(xp.sum(delta * delta, axis=-1))
+    depth = obstacle_radius[..., :, None] + radius - dist
     normal_dir = delta / xp.maximum(dist, 1e-12)[..., None]  # from the obstacle into the sphere
-    offset = -(radius[None, :] - 0.5 * depth)[..., None] * normal_dir  # contact point - sphere centre
-    jx = jac[None, :, 0] - offset[..., 1:2] * jac[None, :, 2]  # (k, n, nv)
-    jy = jac[None, :, 1] + offset[..., 0:1] * jac[None, :, 2]
+    offset = -(radius - 0.5 * depth)[..., None] * normal_dir  # contact point - sphere centre
+    jac = jac[..., None, :, :, :]  # (..., 1, n, 3, nv)
+    jx = jac[..., 0, :] - offset[..., 1:2] * jac[..., 2, :]  # (..., k, n, nv)
+    jy = jac[..., 1, :] + offset[..., 0:1] * jac[..., 2, :]
     jn = normal_dir[..., 0:1] * jx + normal_dir[..., 1:2] * jy  # normal velocity row
-    effective = obstacle_radius[:, None] * radius[None, :] / (obstacle_radius[:, None] + radius[None, :])
+    effective = obstacle_radius[..., :, None] * radius / (obstacle_radius[..., :, None] + radius)
     hertz = hertz_force(xp, material, effective, depth)
-    approach = -(jn @ qvel)
+    approach = -xp.einsum("...knv,...v->...kn", jn, qvel)
     normal = xp.where(depth > 0.0, hertz * (1.0 + 1.5 * material.dissipation * approach), 0.0)
-    force = xp.einsum("kn,knv->v", normal, jn)
-    damping = xp.einsum("kn,knv,knw->vw", 1.5 * material.dissipation * hertz, jn, jn)
-    return force, damping
+    rows = jn.reshape(jn.shape[:-3] + (-1, jn.shape[-1]))  # (..., k n, nv)
+    flat = lambda a: a.reshape(rows.shape[:-1])
+    force = xp.einsum("...r,...rv->...v", flat(normal), rows)
+    damping = _gram(xp, rows, flat(1.5 * material.dissipation * hertz))
+    stiffness = _gram(xp, rows, flat(1.5 * normal / xp.maximum(depth, 1e-12)))
+    return force, damping, stiffness

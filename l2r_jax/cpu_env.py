@@ -136,6 +136,10 @@ class CpuRunEnv:
 
     def step(self, action):
         """One 10 ms control step: (obs, reward, done, info)."""
+        return step_many([self], [action])[0]
+
+    def _prepare(self, action) -> tuple[np.ndarray, int]:
+        """(the action made safe: a float copy, NaN and inf -> 0, clipped to [0, 1]; how many entries were not finite)."""
         if self._obs is None:
             raise RuntimeError("call reset() before step()")
         action = np.array(action, dtype=float)  # a copy, made safe in place
@@ -147,16 +151,13 @@ class CpuRunEnv:
             n_bad = action.size - np.count_nonzero(ok)
             action[~ok] = 0.0
         np.minimum(np.maximum(action, 0.0, out=action), 1.0, out=action)
+        return action, n_bad
+
+    def _finish(self, x_before: float, resets: int, n_bad: int):
+        """(obs, reward, done, info) of the control step just simulated."""
         d, lay = self.data, self.layout
-        x_before = d.qpos[lay.qpos[1]]
-        resets = self._resets()
-        if self.stepper is None:
-            mdl.control_step(self.model, d, self._ligaments, action, self.n_substeps)
-        else:
-            self.stepper.step(d, action, self.n_substeps, self.strength_scale, self.obstacles[:, :2],
-                               self._obstacle_radius)
         self.steps += 1
-        # A sum is non-finite iff a term is (MuJoCo keeps |qpos|, |qvel| < 1e10): one test for all three
+        # A sum is non-finite iff a term is (MuJoCo keeps |qpos|, |qvel| < 1e10): one test for all of them
         finite = self._resets() == resets and math.isfinite(np.add.reduce(d.qpos) + np.add.reduce(d.qvel)
                                                             + np.add.reduce(d.act) + np.add.reduce(d.userdata))
         if finite:
@@ -170,3 +171,21 @@ class CpuRunEnv:
         info = {"steps": self.steps, "truncation": bool(timeout and not fell and finite),
                 "nonfinite_actions": n_bad, "nonfinite_sim": not finite}
         return self._obs.copy(), rew, bool(fell or timeout or not finite), info
+
+
+def step_many(envs: list[CpuRunEnv], actions) -> list[tuple]:
+    """``env.step(action)`` for each env and its action, the OpenSim-like physics' laws evaluated for
+    all of them at once (the same results as one by one; envs of one config, OpenSim-like or not)."""
+    if len({env.config for env in envs}) > 1:
+        raise ValueError("step_many needs envs of one EnvConfig")
+    prepared = [env._prepare(a) for env, a in zip(envs, actions)]
+    before = [(float(env.data.qpos[env.layout.qpos[1]]), env._resets()) for env in envs]
+    first = envs[0]
+    if first.stepper is None:
+        for env, (action, _) in zip(envs, prepared):
+            mdl.control_step(env.model, env.data, env._ligaments, action, env.n_substeps)
+    else:
+        first.stepper.step([env.data for env in envs], [a for a, _ in prepared], first.n_substeps,
+                           [env.strength_scale for env in envs], np.stack([env.obstacles[:, :2] for env in envs]),
+                           np.stack([env._obstacle_radius for env in envs]))
+    return [env._finish(x, resets, n_bad) for env, (x, resets), (_, n_bad) in zip(envs, before, prepared)]

@@ -186,24 +186,21 @@ class RunEnv(Env):
         strength = self._strength_scale(course)
         obstacles, radius = course.obstacles[:, :2], self._obstacle_radius(course)
 
-        def sphere_jacobian(d, geom, body):  # (3, nv): rows x, y, omega_z at the sphere's centre
-            jacp, jacr = mjx.jac(m, d, d.geom_xpos[geom], body)
-            return jnp.stack([jacp[:, 0], jacp[:, 1], jacr[:, 2]])
-
         def substep(d):
             d = mjx.fwd_position(m, d)
             d = mjx.fwd_velocity(m, d)
             q, qd = d.qpos[phys.leg_qpos], d.qvel[phys.leg_dofs]
             userdata, leg_force = physics.muscle_step(jnp, phys, excitation, d.userdata, q, qd, strength)
-            jac = jnp.stack([sphere_jacobian(d, g, b) for g, b in zip(phys.sphere_geoms, phys.sphere_bodies)])
-            force, damping = physics.contact_forces(jnp, phys, d.geom_xpos[phys.sphere_geoms], jac, d.qvel,
-                                                    obstacles, radius)
+            centres = d.geom_xpos[phys.sphere_geoms]
+            jac = physics.sphere_jacobians(jnp, phys, d.cdof, d.subtree_com[phys.root_body], centres)
+            force, damping, stiffness = physics.contact_forces(jnp, phys, centres, jac, d.qvel, obstacles, radius)
             force = force.at[phys.leg_dofs].add(leg_force + mdl.ligament_torques(jnp, q, qd, self._lig_params))
             d = d.replace(qfrc_applied=force, userdata=userdata)
             d = mjx.fwd_actuation(m, d)
             d = mjx.fwd_acceleration(m, d)
             d = mjx.solve(m, d)
-            qpos, qvel = physics.integrate(jnp, phys.timestep, mjx.full_m(m, d), damping, d.qacc, d.qpos, d.qvel)
+            qpos, qvel = physics.integrate(jnp, phys.timestep, mjx.full_m(m, d), damping, stiffness, d.qacc, d.qpos,
+                                           d.qvel)
             return d.replace(qpos=qpos, qvel=qvel, time=d.time + phys.timestep, qacc_warmstart=d.qacc)
         return substep
 

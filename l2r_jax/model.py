@@ -46,8 +46,9 @@ class Layout:
 def build(max_obstacles: int = 0, model_path: str | Path | None = None, solver_iterations: int | None = None,
           ls_iterations: int | None = None, physics: str = "opensim", timestep: float | None = None) -> mujoco.MjModel:
     """Compile the MJCF (default ``MODEL_PATH``) with ``max_obstacles`` obstacle slots, for ``physics``,
-    and optionally other constraint-solver and line-search iteration caps and physics timestep (s)
-    than the MJCF's.
+    and optionally other constraint-solver and line-search iteration caps than the MJCF's, and
+    another physics timestep (s) than the physics' own (opensim: ``physics.TIMESTEP``; mujoco: the
+    MJCF's); the knee equalities' time constant follows it (2 steps).
 
     Each obstacle is a mocap body (mass 1e-4 kg, like the original) holding a sphere. Positions and,
     when the 2017 quirk is off, radii are set per episode in ``mjData.mocap_pos`` and
@@ -66,8 +67,12 @@ def build(max_obstacles: int = 0, model_path: str | Path | None = None, solver_i
     if not Path(model_path).is_file():
         raise FileNotFoundError(f"no MJCF at {model_path}; install l2r_jax from its repository (pip install -e .)")
     spec = mujoco.MjSpec.from_file(str(model_path))
+    if timestep is None and physics == "opensim":
+        timestep = opensim_physics.TIMESTEP
     if timestep is not None:
         spec.option.timestep = timestep
+        for equality in spec.equalities:  # the converter's knee coupling: time constant 2 physics steps
+            equality.solref = [2 * timestep, equality.solref[1]]
     for i in range(max_obstacles):
         body = spec.worldbody.add_body(name=f"obstacle_{i}", mocap=True,
                                        pos=[PARKED_OBSTACLE[0], PARKED_OBSTACLE[1], 0.0])
@@ -223,61 +228,85 @@ def control_step(m: mujoco.MjModel, d: mujoco.MjData, ligaments: LigamentReader,
 
 
 class OpenSimStepper:
-    """C MuJoCo twin of ``RunEnv``'s OpenSim-like physics (``l2r_jax.physics``): ``step(d, ...)``
-    runs the physics steps of one control step on ``mjData`` ``d`` in place, numpy."""
+    """C MuJoCo twin of ``RunEnv``'s OpenSim-like physics (``l2r_jax.physics``): ``step(datas, ...)``
+    runs the physics steps of one control step on a batch of ``mjData`` in place; the laws are
+    evaluated for the whole batch at once in numpy, MuJoCo's stages env by env."""
 
     def __init__(self, m: mujoco.MjModel, lay: Layout, physics: opensim_physics.Physics | None = None):
         self.m, self.layout = m, lay
         self.physics = opensim_physics.Physics.from_model(m) if physics is None else physics
-        self._jac = np.zeros((len(FOOT_SPHERES), 3, m.nv))
-        self._jacp, self._jacr = np.zeros((3, m.nv)), np.zeros((3, m.nv))
-        self._mass = np.zeros((m.nv, m.nv))
 
-    def _sphere_jacobians(self, d: mujoco.MjData) -> np.ndarray:
+    def sphere_jacobians(self, d: mujoco.MjData) -> np.ndarray:
         """(4, 3, nv) rows x, y, omega_z of each foot sphere's body Jacobian at its centre."""
-        phys, jac = self.physics, self._jac
-        for i, (geom, body) in enumerate(zip(phys.sphere_geoms, phys.sphere_bodies)):
-            mujoco.mj_jac(self.m, d, self._jacp, self._jacr, d.geom_xpos[geom], body)
-            jac[i, :2], jac[i, 2] = self._jacp[:2], self._jacr[2]
-        return jac
+        phys = self.physics
+        return opensim_physics.sphere_jacobians(np, phys, d.cdof, d.subtree_com[phys.root_body],
+                                                d.geom_xpos[phys.sphere_geoms])
 
     def ground_forces(self, d: mujoco.MjData) -> np.ndarray:
         """(4,) vertical ground force on each foot sphere (N, FOOT_SPHERES order) at ``d``'s
         positions and velocities (kinematics computed)."""
         phys = self.physics
         return contact.ground_contacts(np, phys.ground, d.geom_xpos[phys.sphere_geoms], phys.sphere_radius,
-                                       self._sphere_jacobians(d), d.qvel, opensim_physics.FOOT_SETS)[2]
+                                       self.sphere_jacobians(d), d.qvel, opensim_physics.FOOT_SETS)[3]
 
-    def step(self, d: mujoco.MjData, excitation, n_substeps: int, strength_scale, obstacles=None,
+    def step(self, datas: list[mujoco.MjData], excitation, n_substeps: int, strength_scale, obstacles=None,
              obstacle_radius=None) -> None:
-        """``n_substeps`` physics steps with ``excitation`` (18,) in [0, 1]; strength_scale (18,);
-        obstacles (k, 2) centres and (k,) radii that collide, or None; then positions, centre of
-        mass and its velocity refreshed for the observation."""
+        """``n_substeps`` physics steps of each env of ``datas`` (B) with its ``excitation`` (B, 18) in
+        [0, 1], strength_scale (B, 18), obstacles (B, k, 2) centres and (B, k) radii that collide, or
+        None; then positions, centre of mass and its velocity refreshed for the observation."""
         with np.errstate(all="ignore"):  # a state gone bad ends its episode (the env checks), silently as in C
-            self._step(d, excitation, n_substeps, strength_scale, obstacles, obstacle_radius)
-        mujoco.mj_kinematics(self.m, d)
-        mujoco.mj_comPos(self.m, d)
-        mujoco.mj_comVel(self.m, d)
+            self._step(datas, np.asarray(excitation), n_substeps, np.asarray(strength_scale), obstacles,
+                       obstacle_radius)
+        for d in datas:
+            mujoco.mj_kinematics(self.m, d)
+            mujoco.mj_comPos(self.m, d)
+            mujoco.mj_comVel(self.m, d)
 
-    def _step(self, d, excitation, n_substeps, strength_scale, obstacles, obstacle_radius) -> None:
+    def _step(self, datas, excitation, n_substeps, strength_scale, obstacles, obstacle_radius) -> None:
         m, phys, lay = self.m, self.physics, self.layout
-        leg_q, leg_v = phys.leg_qpos, phys.leg_dofs
-        for _ in range(n_substeps):
-            mujoco.mj_fwdPosition(m, d)
-            mujoco.mj_fwdVelocity(m, d)
-            q, qd = d.qpos[leg_q], d.qvel[leg_v]
-            userdata, leg_force = opensim_physics.muscle_step(np, phys, excitation, d.userdata, q, qd, strength_scale)
-            force, damping = opensim_physics.contact_forces(np, phys, d.geom_xpos[phys.sphere_geoms],
-                                                            self._sphere_jacobians(d), d.qvel, obstacles,
-                                                            obstacle_radius)
-            force[leg_v] += leg_force + ligament_torques(np, q, qd, lay.ligament_params)
-            d.qfrc_applied[:] = force
-            d.userdata[:] = userdata
-            mujoco.mj_fwdActuation(m, d)
-            mujoco.mj_fwdAcceleration(m, d)
-            mujoco.mj_fwdConstraint(m, d)
-            mujoco.mj_fullM(m, d, self._mass)
-            qpos, qvel = opensim_physics.integrate(np, phys.timestep, self._mass, damping, d.qacc, d.qpos, d.qvel)
-            d.qacc_warmstart[:] = d.qacc
-            d.qpos[:], d.qvel[:] = qpos, qvel
-            d.time += phys.timestep
+        leg_q, leg_v, geoms, root = phys.leg_qpos, phys.leg_dofs, phys.sphere_geoms, phys.root_body
+        n, nv = len(datas), m.nv
+        qpos, qvel, userdata = (np.stack([getattr(d, name) for d in datas]) for name in ("qpos", "qvel", "userdata"))
+        qacc, centres = np.zeros((n, nv)), np.zeros((n, len(geoms), 3))
+        cdof, root_com, mass = np.zeros((n, nv, 6)), np.zeros((n, 3)), np.zeros((n, nv, nv))
+        for _ in range(n_substeps):  # the batch arrays hold the state; MuJoCo's data gets what its stages read
+            for i, d in enumerate(datas):
+                mujoco.mj_fwdPosition(m, d)
+                mujoco.mj_fwdVelocity(m, d)
+                centres[i], cdof[i], root_com[i] = d.geom_xpos[geoms], d.cdof, d.subtree_com[root]
+            jac = opensim_physics.sphere_jacobians(np, phys, cdof, root_com, centres)
+            q, qd = qpos[:, leg_q], qvel[:, leg_v]
+            userdata, leg_force = opensim_physics.muscle_step(np, phys, excitation, userdata, q, qd, strength_scale)
+            force, damping, stiffness = opensim_physics.contact_forces(np, phys, centres, jac, qvel, obstacles,
+                                                                       obstacle_radius)
+            force[:, leg_v] += leg_force + ligament_torques(np, q, qd, lay.ligament_params)
+            for i, d in enumerate(datas):
+                d.qfrc_applied[:] = force[i]
+                mujoco.mj_fwdActuation(m, d)
+                mujoco.mj_fwdAcceleration(m, d)
+                mujoco.mj_fwdConstraint(m, d)
+                mujoco.mj_fullM(m, d, mass[i])
+                qacc[i] = d.qacc
+            qpos, qvel = _integrate(phys.timestep, mass, damping, stiffness, qacc, qpos, qvel)
+            for i, d in enumerate(datas):
+                d.qacc_warmstart[:] = qacc[i]
+                d.qpos[:], d.qvel[:] = qpos[i], qvel[i]
+                d.time += phys.timestep
+        for i, d in enumerate(datas):
+            d.userdata[:] = userdata[i]
+
+
+def _integrate(h, mass, damping, stiffness, qacc, qpos, qvel):
+    """``physics.integrate`` in numpy, whose solve raises on a singular matrix (a state gone bad):
+    such an env gets NaN, which ends its episode, and the others their step."""
+    try:
+        return opensim_physics.integrate(np, h, mass, damping, stiffness, qacc, qpos, qvel)
+    except np.linalg.LinAlgError:
+        out = [np.full_like(qpos, np.nan), np.full_like(qvel, np.nan)]
+        for i in range(len(qpos)):
+            try:
+                out[0][i], out[1][i] = opensim_physics.integrate(np, h, mass[i], damping[i], stiffness[i], qacc[i],
+                                                                 qpos[i], qvel[i])
+            except np.linalg.LinAlgError:
+                pass
+        return tuple(out)

@@ -93,91 +93,126 @@ class MusclePath:
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
-class PathPolynomials:
-    """The paths of n muscles in one padded layout for batched evaluation: V variable slots,
-    K pieces, M monomials (muscles with fewer use zeros)."""
+class PathGroup:
+    """The muscles of one number of coordinates V, padded to K pieces and M monomials."""
 
-    variable: np.ndarray  # (n, V) index into the leg coordinates of each slot (0 where unused)
-    used: np.ndarray  # (n, V) bool: the slot is one of the muscle's coordinates
-    switch: np.ndarray  # (n,) index into the leg coordinates (0 for one piece)
-    breaks: np.ndarray  # (n, K-1) increasing, +inf padded
-    centre: np.ndarray  # (n, K, V) rad
-    half_width: np.ndarray  # (n, K, V) rad (1 where unused)
-    # (n, K, 1 + 2V, M) coefficients, per piece, of: the length (m), its slope in each scaled
+    muscles: np.ndarray  # (g,) indices of its muscles
+    variable: np.ndarray  # (g, V) index of each variable into the leg coordinates
+    switch: np.ndarray  # (g,) index into the leg coordinates of the switch (0 for one piece)
+    breaks: np.ndarray  # (g, K-1) increasing, +inf padded
+    centre: np.ndarray  # (g, K, V) rad
+    half_width: np.ndarray  # (g, K, V) rad
+    # (g, K, 1 + 2V, M) coefficients, per piece, of: the length (m), its slope in each scaled
     # variable (m; the derivative of the length polynomial), each arm correction (m)
     coefficients: np.ndarray
     exponents: np.ndarray  # (M, V)
-    to_coordinates: np.ndarray  # (n, V, 6) one-hot: slot -> leg coordinate
 
     @classmethod
-    def from_paths(cls, paths: list[MusclePath]) -> PathPolynomials:
+    def of(cls, indices: list[int], paths: list[MusclePath]) -> PathGroup:
+        v = len(paths[0].coordinates)
         degree = max(p.degree for p in paths)
-        v = max(len(p.coordinates) for p in paths)
         k = max(len(p.breaks) + 1 for p in paths)
         table = exponents(v, degree)
         row = {tuple(e): i for i, e in enumerate(table.tolist())}
-        n, m = len(paths), len(table)
-        # derivative in scaled variable w as a map of coefficient vectors: x^e -> e_w x^(e - 1_w)
-        derivative = np.zeros((v, m, m))
+        g, m = len(paths), len(table)
+        derivative = np.zeros((v, m, m))  # in scaled variable w: x^e -> e_w x^(e - 1_w), on coefficient vectors
         for j, e in enumerate(table.tolist()):
             for w in range(v):
                 if e[w]:
-                    lower = list(e)
-                    lower[w] -= 1
-                    derivative[w, row[tuple(lower)], j] = e[w]
-        out = dict(variable=np.zeros((n, v), np.int64), used=np.zeros((n, v), bool), switch=np.zeros(n, np.int64),
-                   breaks=np.full((n, k - 1), np.inf), centre=np.zeros((n, k, v)), half_width=np.ones((n, k, v)),
-                   coefficients=np.zeros((n, k, 1 + 2 * v, m)))
-        to_coordinates = np.zeros((n, v, len(LEG_JOINTS)))
+                    derivative[w, row[tuple(e[:w]) + (e[w] - 1,) + tuple(e[w + 1:])], j] = e[w]
+        out = dict(variable=np.zeros((g, v), np.int64), switch=np.zeros(g, np.int64), breaks=np.full((g, k - 1), np.inf),
+                   centre=np.zeros((g, k, v)), half_width=np.ones((g, k, v)), coefficients=np.zeros((g, k, 1 + 2 * v, m)))
         for i, p in enumerate(paths):
-            vm = len(p.coordinates)
             try:
-                out["variable"][i, :vm] = [LEG_JOINTS.index(c) for c in p.coordinates]
+                out["variable"][i] = [LEG_JOINTS.index(c) for c in p.coordinates]
                 out["switch"][i] = LEG_JOINTS.index(p.switch) if p.switch is not None else 0
             except ValueError as e:
                 raise ValueError(f"path coordinates {p.coordinates} / switch {p.switch} must be among "
                                  f"{LEG_JOINTS}") from e
-            out["used"][i, :vm] = True
-            to_coordinates[i, np.arange(vm), out["variable"][i, :vm]] = 1.0
             kp = len(p.breaks) + 1
             out["breaks"][i, :kp - 1] = p.breaks
-            cols = [row[tuple(e) + (0,) * (v - vm)] for e in exponents(vm, p.degree).tolist()]
+            cols = [row[tuple(e)] for e in exponents(v, p.degree).tolist()]
             for j in range(k):
                 src = min(j, kp - 1)  # pieces beyond the muscle's own are never selected
-                out["centre"][i, j, :vm] = (p.lower[src] + p.upper[src]) / 2
-                out["half_width"][i, j, :vm] = (p.upper[src] - p.lower[src]) / 2
+                out["centre"][i, j] = (p.lower[src] + p.upper[src]) / 2
+                out["half_width"][i, j] = (p.upper[src] - p.lower[src]) / 2
                 coef = out["coefficients"][i, j]
                 coef[0, cols] = p.length[src]
                 coef[1:1 + v] = coef[0] @ derivative.transpose(0, 2, 1)
-                coef[1 + v:1 + v + vm][:, cols] = p.arm_correction[src]
-        return cls(exponents=table, to_coordinates=to_coordinates, **out)
+                coef[1 + v:][:, cols] = p.arm_correction[src]
+        return cls(np.asarray(indices), exponents=table, **out)
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class PathPolynomials:
+    """The paths of n muscles, grouped by their number of coordinates for batched evaluation;
+    per muscle, V (the largest number of coordinates) variable slots."""
+
+    groups: tuple[PathGroup, ...]
+    variable: np.ndarray  # (n, V) index into the leg coordinates of each slot (0 where unused)
+    used: np.ndarray  # (n, V) bool: the slot is one of the muscle's coordinates
+    to_coordinates: np.ndarray  # (n, V, 6) one-hot: slot -> leg coordinate
+    order: np.ndarray  # (n,) muscle i's position in the groups' concatenation
+
+    @classmethod
+    def from_paths(cls, paths: list[MusclePath]) -> PathPolynomials:
+        n, v = len(paths), max(len(p.coordinates) for p in paths)
+        by_size: dict[int, list[int]] = {}
+        for i, p in enumerate(paths):
+            by_size.setdefault(len(p.coordinates), []).append(i)
+        groups = tuple(PathGroup.of(ids, [paths[i] for i in ids]) for _, ids in sorted(by_size.items()))
+        variable, used = np.zeros((n, v), np.int64), np.zeros((n, v), bool)
+        for group in groups:
+            width = group.variable.shape[1]
+            variable[group.muscles, :width], used[group.muscles, :width] = group.variable, True
+        to_coordinates = np.zeros((n, v, len(LEG_JOINTS)))
+        for i in range(n):
+            to_coordinates[i, used[i].nonzero()[0], variable[i, used[i]]] = 1.0
+        order = np.argsort(np.concatenate([g.muscles for g in groups]))
+        return cls(groups, variable, used, to_coordinates, order)
 
     @property
     def size(self) -> int:
         return self.variable.shape[0]
 
 
+def _group_lengths_and_arms(xp, group: PathGroup, q):
+    """(lengths (..., g), arms (..., g, V)) of one group at leg coordinates q (..., 6)."""
+    n_vars, degree = group.exponents.shape[1], int(group.exponents.max(initial=0))
+    piece = xp.sum(q[..., group.switch][..., None] >= group.breaks, axis=-1)  # (..., g)
+
+    muscle = np.arange(group.switch.shape[0])
+
+    def pick(table):  # (g, K, ...) -> (..., g, ...): each muscle's selected piece
+        return xp.asarray(table)[muscle, piece]
+
+    centre, half = pick(group.centre), pick(group.half_width)
+    x = (q[..., group.variable] - centre) / half  # (..., g, V)
+    inside = xp.clip(x, -1.0, 1.0)
+    powers = xp.concatenate([xp.ones_like(inside)[..., None],
+                             xp.cumprod(xp.repeat(inside[..., None], degree, axis=-1), axis=-1)], axis=-1)
+    monomial = powers[..., 0, group.exponents[:, 0]]
+    for v in range(1, n_vars):
+        monomial = monomial * powers[..., v, group.exponents[:, v]]  # (..., g, M)
+    values = xp.einsum("...jm,...m->...j", pick(group.coefficients), monomial)  # (..., g, 1 + 2V)
+    slope = values[..., 1:1 + n_vars]
+    length = values[..., 0] + xp.sum(slope * (x - inside), axis=-1)  # linear beyond the box
+    return length, -slope / half + values[..., 1 + n_vars:]
+
+
 def lengths_and_arms(xp, paths: PathPolynomials, q):
     """Path lengths (..., n) (m) and moment arms (..., n, V) (m, per variable slot; 0 in unused
     slots) at leg coordinates ``q`` (..., 6) (rad)."""
     q = xp.asarray(q)
-    n_vars, degree = paths.exponents.shape[1], int(paths.exponents.max(initial=0))
-    piece = xp.sum(q[..., paths.switch][..., None] >= paths.breaks, axis=-1)  # (..., n)
-    selected = (piece[..., None] == np.arange(paths.breaks.shape[1] + 1)).astype(q.dtype)  # (..., n, K)
-    centre = xp.einsum("...nk,nkv->...nv", selected, paths.centre)
-    half = xp.einsum("...nk,nkv->...nv", selected, paths.half_width)
-    x = xp.where(paths.used, (q[..., paths.variable] - centre) / half, 0.0)  # (..., n, V)
-    inside = xp.clip(x, -1.0, 1.0)
-    powers = xp.concatenate([xp.ones_like(inside)[..., None],
-                             xp.cumprod(xp.repeat(inside[..., None], degree, axis=-1), axis=-1)], axis=-1)
-    monomial = powers[..., 0, paths.exponents[:, 0]]
-    for v in range(1, n_vars):
-        monomial = monomial * powers[..., v, paths.exponents[:, v]]  # (..., n, M)
-    values = xp.einsum("...nk,...nm,nkjm->...nj", selected, monomial, paths.coefficients)  # (..., n, 1 + 2V)
-    slope = values[..., 1:1 + n_vars]
-    length = values[..., 0] + xp.sum(slope * (x - inside), axis=-1)  # linear beyond the box
-    arms = xp.where(paths.used, -slope / half + values[..., 1 + n_vars:], 0.0)
-    return length, arms
+    v = paths.variable.shape[1]
+    lengths, arms = [], []
+    for group in paths.groups:
+        length, arm = _group_lengths_and_arms(xp, group, q)
+        lengths.append(length)
+        pad = v - arm.shape[-1]
+        arms.append(xp.concatenate([arm, xp.zeros(arm.shape[:-1] + (pad,), arm.dtype)], axis=-1) if pad else arm)
+    return (xp.concatenate(lengths, axis=-1)[..., paths.order],
+            xp.concatenate(arms, axis=-2)[..., paths.order, :])
 
 
 def generalized_forces(xp, paths: PathPolynomials, tension, arms):

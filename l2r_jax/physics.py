@@ -13,14 +13,15 @@ written over ``xp`` (numpy or jax.numpy) so that the MJX env and the C MuJoCo en
 One physics step of ``timestep`` seconds (``step`` in the envs) is:
 
 1. MuJoCo's position and velocity stages at (q, v);
-2. muscles: the activation by an explicit Euler step, then the fiber length by a backward Euler
+2. muscles: the activation by a Runge-Kutta step, then the fiber length by a backward Euler
    step (``muscle.implicit_fiber_step``) at the path length the skeleton's velocity leads to by the
    step's end; the tendon force of the new fiber length acts over the step;
 3. contacts and ligaments at (q, v); the sum goes into ``qfrc_applied``;
 4. MuJoCo's acceleration and constraint stages give qacc;
-5. v' = v + h (M + h D)^-1 M qacc, with D the contacts' damping (their dissipation and friction
-   ramp, implicit: the friction ramp alone would need steps below 1 ms explicitly); q' = q + h v'
-   (every joint is a hinge or a slide).
+5. v' = v + h (M + h D + h^2 K)^-1 M qacc, with D the contacts' damping (their dissipation and
+   friction ramp: the friction ramp alone would need steps below 1 ms explicitly) and K their
+   normal stiffness (the obstacles' is 14 times the ground's); q' = q + h v' (every joint is a hinge
+   or a slide).
 
 The 2017 reset does not equilibrate the muscles: every fiber starts at 0.1 m, far from equilibrium,
 with tendon forces up to 147 kN (glut_max) that relax within about 0.1 ms. A fixed step cannot
@@ -53,9 +54,13 @@ FIBER_VELOCITY = slice(2 * N_MUSCLES, 3 * N_MUSCLES)
 PENDING_IMPULSE = slice(3 * N_MUSCLES, 3 * N_MUSCLES + len(LEG_JOINTS))
 USERDATA_SIZE = PENDING_IMPULSE.stop
 
-TRANSIENT_SECONDS = 2e-4  # s: the reset transient integrated apart (measured: fidelity report)
+# Chosen by measurement (benchmarks/integration.py, against OpenSim): the physics step, 4 per 10 ms
+# control step (the MJCF's 1.25 ms is the MuJoCo physics'); the reset transient integrated apart;
+# the Newton iterations of each implicit fiber step, from the last step's velocity.
+TIMESTEP = 2.5e-3  # s
+TRANSIENT_SECONDS = 5e-4  # s
 TRANSIENT_STEPS = 200  # geometric steps from 1e-3 of TRANSIENT_SECONDS / TRANSIENT_STEPS on
-NEWTON_ITERATIONS = 2  # per implicit fiber step, from the last step's velocity (measured: fidelity report)
+NEWTON_ITERATIONS = 2
 FOOT_SETS = 2  # contact sets of the foot spheres (foot_r: r_heel, r_toe; foot_l: l_heel, l_toe)
 
 
@@ -72,6 +77,8 @@ class Physics:
     sphere_geoms: np.ndarray  # (4,) FOOT_SPHERES order
     sphere_bodies: np.ndarray  # (4,)
     sphere_radius: np.ndarray  # (4,) m
+    sphere_dofs: np.ndarray  # (4, nv) 1.0 where the dof moves the sphere's body, else 0.0
+    root_body: int  # the body whose subtree_com MuJoCo's cdof refers to (the pelvis)
     timestep: float  # s
     newton_iterations: int  # per implicit fiber step
     reset_fiber_length: np.ndarray  # (18,) m, after the reset transient
@@ -99,8 +106,12 @@ class Physics:
         leg_qpos = m.jnt_qposadr[joints].copy()
         keyframe = m.key_qpos[0] if m.nkey else m.qpos0
         fiber, impulse = reset_transient(muscles, path, keyframe[leg_qpos], transient_seconds)
-        return cls(muscles, path, ground, obstacle, leg_qpos, m.jnt_dofadr[joints].copy(), geoms,
-                   m.geom_bodyid[geoms].copy(), m.geom_size[geoms, 0].copy(), float(m.opt.timestep),
+        bodies = m.geom_bodyid[geoms].copy()
+        dofs = np.array([[_ancestor(m, m.dof_bodyid[j], b) for j in range(m.nv)] for b in bodies], dtype=np.float64)
+        if len(set(m.body_rootid[bodies])) != 1:
+            raise ValueError("the foot spheres must hang from one root body")
+        return cls(muscles, path, ground, obstacle, leg_qpos, m.jnt_dofadr[joints].copy(), geoms, bodies,
+                   m.geom_size[geoms, 0].copy(), dofs, int(m.body_rootid[bodies[0]]), float(m.opt.timestep),
                    newton_iterations, fiber, impulse)
 
     def initial_userdata(self, strength_scale) -> np.ndarray:
@@ -111,6 +122,15 @@ class Physics:
         out[FIBER_LENGTH] = self.reset_fiber_length
         out[PENDING_IMPULSE] = np.asarray(strength_scale) @ self.reset_impulse
         return out
+
+
+def _ancestor(m: mujoco.MjModel, ancestor: int, body: int) -> bool:
+    """Whether ``ancestor`` is ``body`` or one of its parents."""
+    while body > 0:
+        if body == ancestor:
+            return True
+        body = m.body_parentid[body]
+    return False
 
 
 def _path(m: mujoco.MjModel, name: str) -> paths.MusclePath:
@@ -151,7 +171,7 @@ def reset_transient(p: muscle.Thelen2003, path: paths.PathPolynomials, q_leg: np
 def advance_muscles(xp, p: muscle.Thelen2003, excitation, activation, fiber_length, fiber_velocity, end_length,
                     h: float, newton_iterations: int):
     """(activation, fiber length (m), fiber velocity (m/s)) after a physics step of h (s): the
-    activation by an explicit Euler step, then the fiber by a backward Euler step at that activation
+    activation by a Runge-Kutta step, then the fiber by a backward Euler step at that activation
     and the path length ``end_length`` (m) of the step's end, from the last step's velocity."""
     activation = muscle.activation_step(xp, p, excitation, activation, h)
     fiber, velocity = muscle.implicit_fiber_step(xp, p, activation, fiber_length, end_length, h, fiber_velocity,
@@ -160,35 +180,52 @@ def advance_muscles(xp, p: muscle.Thelen2003, excitation, activation, fiber_leng
 
 
 def muscle_step(xp, phys: Physics, excitation, userdata, q_leg, qd_leg, strength_scale):
-    """(new userdata, generalized forces (6,) N m on the leg joints over the step) for one physics
-    step with ``excitation`` (18,) in [0, 1]; q_leg, qd_leg: (6,) leg coordinates and speeds;
-    strength_scale: (18,) multipliers of max isometric force."""
+    """(new userdata, generalized forces (..., 6) N m on the leg joints over the step) for one physics
+    step with ``excitation`` (..., 18) in [0, 1]; userdata (..., USERDATA_SIZE); q_leg, qd_leg:
+    (..., 6) leg coordinates and speeds; strength_scale: (..., 18) multipliers of max isometric force."""
     p, h = phys.muscles, phys.timestep
     length, arms = paths.lengths_and_arms(xp, phys.paths, q_leg)
-    lengthening = -xp.sum(arms * qd_leg[phys.paths.variable], axis=-1)  # dL/dt (m/s)
+    lengthening = -xp.sum(arms * qd_leg[..., phys.paths.variable], axis=-1)  # dL/dt (m/s)
     end_length = length + h * lengthening
-    activation, fiber, velocity = advance_muscles(xp, p, excitation, userdata[ACTIVATION], userdata[FIBER_LENGTH],
-                                                  userdata[FIBER_VELOCITY], end_length, h, phys.newton_iterations)
+    activation, fiber, velocity = advance_muscles(
+        xp, p, excitation, userdata[..., ACTIVATION], userdata[..., FIBER_LENGTH], userdata[..., FIBER_VELOCITY],
+        end_length, h, phys.newton_iterations)
     tension = muscle.tendon_force(xp, p, fiber, end_length, strength_scale)
-    forces = paths.generalized_forces(xp, phys.paths, tension, arms) + userdata[PENDING_IMPULSE] / h
-    new = xp.concatenate([activation, fiber, velocity, xp.zeros_like(userdata[PENDING_IMPULSE])])
-    return new, forces
+    pending = userdata[..., PENDING_IMPULSE]
+    forces = paths.generalized_forces(xp, phys.paths, tension, arms) + pending / h
+    return xp.concatenate([activation, fiber, velocity, xp.zeros_like(pending)], axis=-1), forces
+
+
+def sphere_jacobians(xp, phys: Physics, cdof, root_com, centres):
+    """(..., 4, 3, nv) rows x, y, omega_z of each foot sphere's body Jacobian at its centre, from
+    MuJoCo's ``cdof`` (..., nv, 6) (angular, linear motion of each dof about ``root_com``) and the
+    root body's ``subtree_com`` (..., 3): as ``mj_jac``, with the dof masks built once."""
+    offset = centres - root_com[..., None, :]  # (..., 4, 3)
+    wx, wy, wz = (cdof[..., None, :, k] for k in range(3))  # (..., 1, nv): angular motion of each dof
+    ox, oy, oz = (offset[..., :, k, None] for k in range(3))  # (..., 4, 1)
+    x = cdof[..., None, :, 3] + wy * oz - wz * oy  # x and y of linear + angular x offset
+    y = cdof[..., None, :, 4] + wz * ox - wx * oz
+    return xp.stack([x, y, xp.broadcast_to(wz, x.shape)], axis=-2) * phys.sphere_dofs[:, None, :]
 
 
 def contact_forces(xp, phys: Physics, centres, jac, qvel, obstacles=None, obstacle_radius=None):
-    """(generalized force (nv,), damping (nv, nv)) of the foot spheres' contacts: the ground, and
-    the obstacles (k, 2) centres of radius (k,) when given. centres: (4, 3) sphere centres;
-    jac: (4, 3, nv) rows x, y, omega_z of each sphere's body Jacobian at its centre."""
-    force, damping, _ = contact.ground_contacts(xp, phys.ground, centres, phys.sphere_radius, jac, qvel, FOOT_SETS)
-    if obstacles is not None and obstacles.shape[0]:
-        f, d = contact.obstacle_contacts(xp, phys.obstacle, centres, phys.sphere_radius, jac, qvel, obstacles,
-                                         obstacle_radius)
-        force, damping = force + f, damping + d
-    return force, damping
+    """(generalized force (..., nv), damping (..., nv, nv), stiffness (..., nv, nv)) of the foot
+    spheres' contacts: the ground, and the obstacles (..., k, 2) centres of radius (..., k) when
+    given. centres: (..., 4, 3) sphere centres; jac: (..., 4, 3, nv) rows x, y, omega_z of each
+    sphere's body Jacobian at its centre."""
+    force, damping, stiffness, _ = contact.ground_contacts(xp, phys.ground, centres, phys.sphere_radius, jac, qvel,
+                                                           FOOT_SETS)
+    if obstacles is not None and obstacles.shape[-2]:
+        f, d, k = contact.obstacle_contacts(xp, phys.obstacle, centres, phys.sphere_radius, jac, qvel, obstacles,
+                                            obstacle_radius)
+        force, damping, stiffness = force + f, damping + d, stiffness + k
+    return force, damping, stiffness
 
 
-def integrate(xp, h: float, mass, damping, qacc, qpos, qvel):
-    """(qpos, qvel) after a step of h (s): v' = v + h (M + h D)^-1 M qacc, q' = q + h v'."""
-    dv = h * xp.linalg.solve(mass + h * damping, mass @ qacc)
-    qvel = qvel + dv
+def integrate(xp, h: float, mass, damping, stiffness, qacc, qpos, qvel):
+    """(qpos, qvel) after a step of h (s): v' = v + h (M + h D + h^2 K)^-1 M qacc, q' = q + h v'
+    (Euler, linearly implicit in the contacts' damping D and stiffness K). mass, damping, stiffness:
+    (..., nv, nv); qacc, qpos, qvel: (..., nv)."""
+    rhs = xp.einsum("...ij,...j->...i", mass, qacc)[..., None]
+    qvel = qvel + h * xp.linalg.solve(mass + h * damping + h * h * stiffness, rhs)[..., 0]
     return qpos + h * qvel, qvel

@@ -27,12 +27,13 @@ from l2r_jax import render as _render  # first: picks a headless GL backend befo
 
 import numpy as np
 
-from l2r_jax.cpu_env import CpuRunEnv
+from l2r_jax.cpu_env import CpuRunEnv, step_many
 from l2r_jax.policy import Policy, PolicyFileError, load_policy
 from l2r_jax.task import CONTROL_DT, FALL_HEIGHT, PHYSICS, EnvConfig
 from l2r_jax.transform import N_OBSTACLES_AHEAD, transformed57_one
 
 _DEFAULTS = EnvConfig()
+BATCH = 32  # episodes in lockstep: the OpenSim-like physics' numpy laws evaluated for all at once
 
 
 POLICY_PHYSICS_BEFORE = "mujoco"  # the physics of policies whose file records none (made before the setting)
@@ -99,46 +100,84 @@ def run_episode(policy: Policy, env: CpuRunEnv, seed: int, *, frame_skip: int | 
     the reset on, ``actions`` (T, 18) and ``rewards`` (T,) per control step, ``policy_obs``
     (A, obs_size) per agent step.
     """
-    k = getattr(env, "frame_skip", 1) if frame_skip is None else frame_skip
+    return run_episodes(policy, [env], [seed], frame_skip=frame_skip, record=record, callback=callback)[0]
+
+
+class _Episode:
+    """One episode in progress on one env of ``run_episodes``."""
+
+    def __init__(self, policy: Policy, env: CpuRunEnv, seed: int, record: bool):
+        self.seed, self.record = seed, record
+        self.raw = env.reset(seed=seed)
+        self.prev, self.x0 = self.raw, self.raw[1]
+        self.steps, self.score, self.info, self.repeat, self.action = 0, 0.0, {}, 0, None
+        if record:
+            self.trace = {"raw_obs": [self.raw], "actions": [], "rewards": [], "activations": [env.activations()],
+                          "policy_obs": []}
+
+    def act(self, policy: Policy, env: CpuRunEnv, frame_skip: int) -> np.ndarray:
+        """The action of this control step: a new one from the policy every ``frame_skip`` steps."""
+        if self.repeat == 0:
+            obs = policy_observation(policy.obs_layout, self.raw, self.prev, env)
+            self.action = policy(obs)
+            if self.record:
+                self.trace["policy_obs"].append(np.asarray(obs, np.float32))
+        self.repeat = (self.repeat + 1) % frame_skip
+        return self.action
+
+    def advance(self, env: CpuRunEnv, outcome) -> bool:
+        """Take one control step's (obs, reward, done, info); True when the episode ended."""
+        new, r, done, self.info = outcome
+        self.prev, self.raw = self.raw, new
+        self.steps += 1
+        self.score += r
+        if self.record:
+            for key, value in (("raw_obs", new), ("actions", self.action), ("rewards", r),
+                               ("activations", env.activations())):
+                self.trace[key].append(value)
+        return done
+
+    def result(self) -> dict[str, Any]:
+        raw, info = self.raw, self.info
+        out = {"seed": self.seed, "distance_m": float(raw[1] - self.x0), "steps": self.steps, "score": float(self.score),
+               "fell": bool(raw[2] < FALL_HEIGHT), "truncated": bool(info.get("truncation", False)),
+               "nonfinite_sim": bool(info.get("nonfinite_sim", False))}
+        if self.record:
+            out["trajectory"] = {"time": np.arange(self.steps + 1) * CONTROL_DT,
+                                 **{k: np.array(v) for k, v in self.trace.items()}}
+        return out
+
+
+def run_episodes(policy: Policy, envs: list[CpuRunEnv], seeds, *, frame_skip: int | None = None,
+                 record: bool = False, callback: Callable[[CpuRunEnv], None] | None = None) -> list[dict[str, Any]]:
+    """``run_episode`` for each of ``seeds``, ``len(envs)`` at a time in lockstep (each env takes the
+    next seed when its episode ends; the OpenSim-like physics' laws are evaluated for all of them at
+    once, ``cpu_env.step_many``): the same results, in ``seeds``' order, as one at a time. The envs
+    must share one config; the policy acts on each env's observation alone."""
+    k = getattr(envs[0], "frame_skip", 1) if frame_skip is None else frame_skip
     if type(k) is not int or k < 1:
         raise ValueError(f"frame_skip must be an int >= 1, got {k!r}")
-    layout = policy.obs_layout
-    raw = env.reset(seed=seed)
-    prev, x0 = raw, raw[1]
-    steps, score, done, info = 0, 0.0, False, {}
-    if record:
-        raws, acts, rewards, activations, policy_obs = [raw], [], [], [env.activations()], []
-    if callback is not None:
-        callback(env)
-    while not done:
-        obs = policy_observation(layout, raw, prev, env)
-        action = policy(obs)
-        if record:
-            policy_obs.append(np.asarray(obs, np.float32))
-        for _ in range(k):
-            new, r, done, info = env.step(action)
-            prev, raw = raw, new
-            steps += 1
-            score += r
-            if record:
-                raws.append(raw)
-                acts.append(action)
-                rewards.append(r)
-                activations.append(env.activations())
+    pending = list(enumerate(seeds))[::-1]
+    running: dict[int, tuple[int, _Episode]] = {}  # env index -> (seed index, episode)
+    results: list[dict[str, Any] | None] = [None] * len(pending)
+    while pending or running:
+        for i, env in enumerate(envs):
+            if i not in running and pending:
+                index, seed = pending.pop()
+                running[i] = (index, _Episode(policy, env, seed, record))
+                if callback is not None:
+                    callback(env)
+        order = sorted(running)
+        actions = [running[i][1].act(policy, envs[i], k) for i in order]
+        for i, outcome in zip(order, step_many([envs[i] for i in order], actions)):
+            index, episode = running[i]
+            done = episode.advance(envs[i], outcome)
             if callback is not None:
-                callback(env)
+                callback(envs[i])
             if done:
-                break
-    out = {"seed": seed, "distance_m": float(raw[1] - x0), "steps": steps, "score": float(score),
-           "fell": bool(raw[2] < FALL_HEIGHT), "truncated": bool(info.get("truncation", False)),
-           "nonfinite_sim": bool(info.get("nonfinite_sim", False))}
-    if record:
-        out["trajectory"] = {
-            "time": np.arange(steps + 1) * CONTROL_DT,
-            "raw_obs": np.array(raws), "activations": np.array(activations), "actions": np.array(acts),
-            "rewards": np.array(rewards), "policy_obs": np.array(policy_obs),
-        }
-    return out
+                results[index] = episode.result()
+                del running[i]
+    return results
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -153,6 +192,8 @@ def _parser() -> argparse.ArgumentParser:
                    help=f"default: the policy's (its file's env.physics; {POLICY_PHYSICS_BEFORE!r} if it records none)")
     p.add_argument("--video", help="render the first episode to this .mp4 or .gif")
     p.add_argument("--plot", help="plot the first episode's joint angles and muscle activations to this .png")
+    p.add_argument("--batch", type=int, default=BATCH,
+                   help=f"episodes run side by side, in lockstep (default {BATCH}; the results are the same)")
     p.add_argument("--render-every", type=int, default=2,
                    help="control steps per video frame (default 2: 50 frames per simulated second)")
     p.add_argument("--width", type=int, default=640)
@@ -172,6 +213,8 @@ def main(argv=None) -> int:
         p.error("--episodes must be >= 1")
     if args.render_every < 1:
         p.error("--render-every must be >= 1")
+    if args.batch < 1:
+        p.error("--batch must be >= 1")
     if args.video and not args.video.lower().endswith((".mp4", ".gif")):
         p.error("--video must end in .mp4 or .gif")
     for flag, path in (("--video", args.video), ("--plot", args.plot)):
@@ -203,24 +246,37 @@ def main(argv=None) -> int:
         except (_render.RenderUnavailable, ValueError, OSError) as e:
             return _fail(f"cannot write video {args.video}: {e}")
     results, wall = [], 0.0
+
+    def report(e: int, out: dict) -> None:
+        row = {"episode": e, "seed": out.pop("seed"), "distance_m": out.pop("distance_m"),
+               "steps": out.pop("steps"), "score": out.pop("score"), "fell": out.pop("fell"),
+               "difficulty": env.config.difficulty, **out}
+        print(json.dumps(row), flush=True)
+        results.append(row)
+
     try:
-        for e in range(args.episodes):
-            record = e == 0 and args.plot is not None
+        first = 0
+        if video is not None or args.plot is not None:  # the first episode alone, recorded or rendered
             t0 = time.perf_counter()
-            out = run_episode(policy, env, args.seed + e, record=record,
-                              callback=video if e == 0 and video is not None else None)
+            out = run_episode(policy, env, args.seed, record=args.plot is not None, callback=video)
             wall += time.perf_counter() - t0
-            if e == 0 and video is not None:
+            if video is not None:
                 video.close()
                 out["video_frames"] = video.frames
             trajectory = out.pop("trajectory", None)
             if trajectory is not None:
                 _render.plot_episode(trajectory, args.plot, title=f"{args.policy}, seed {args.seed}")
-            row = {"episode": e, "seed": out.pop("seed"), "distance_m": out.pop("distance_m"),
-                   "steps": out.pop("steps"), "score": out.pop("score"), "fell": out.pop("fell"),
-                   "difficulty": env.config.difficulty, **out}
-            print(json.dumps(row), flush=True)
-            results.append(row)
+            report(0, out)
+            first = 1
+        seeds = [args.seed + e for e in range(first, args.episodes)]
+        envs = [env] + [make_env(policy, difficulty=args.difficulty, max_obstacles=args.max_obstacles,
+                                 max_episode_steps=args.max_episode_steps, physics=args.physics)
+                        for _ in range(min(args.batch, len(seeds)) - 1)]
+        t0 = time.perf_counter()
+        outs = run_episodes(policy, envs, seeds) if seeds else []
+        wall += time.perf_counter() - t0
+        for e, out in enumerate(outs, start=first):
+            report(e, out)
     finally:
         if video is not None:
             video.close()

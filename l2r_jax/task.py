@@ -46,7 +46,9 @@ class EnvConfig:
     # "opensim": OpenSim's Thelen muscles and Hunt-Crossley contact on MuJoCo's skeleton (l2r_jax.physics);
     # "mujoco": MuJoCo's own rigid-tendon muscles and soft contacts (the physics before 2026-12-24)
     physics: str = "opensim"
-    timestep: float | None = None  # physics step (s), a divisor of the 10 ms control step; None: the MJCF's 1.25 ms
+    # physics step (s), a divisor of the 10 ms control step; None: the physics' own (opensim: 2.5 ms,
+    # l2r_jax.physics.TIMESTEP; mujoco: the MJCF's 1.25 ms)
+    timestep: float | None = None
 
     def __post_init__(self):
         if self.difficulty not in (0, 1, 2):

@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from l2r_jax import model as mdl
-from l2r_jax.cpu_env import CpuRunEnv
+from l2r_jax.cpu_env import CpuRunEnv, step_many
 from l2r_jax.physics import PENDING_IMPULSE
 from l2r_jax.obstacles import obstacles_2017
 from l2r_jax.task import observation, reward
@@ -148,3 +148,23 @@ def test_reward_is_the_shared_definition():
         if done:
             break
     assert max(penalties) > 1e-6  # ligaments engaged: > 10 N m
+
+
+def test_envs_stepped_together_step_as_alone_and_a_bad_one_ends_only_itself():
+    """``step_many``: the OpenSim-like physics' laws for a batch at once, MuJoCo env by env."""
+    alone, together = [CpuRunEnv(difficulty=2, max_obstacles=10) for _ in range(3)], [
+        CpuRunEnv(difficulty=2, max_obstacles=10) for _ in range(3)]
+    for i, (a, b) in enumerate(zip(alone, together)):
+        a.reset(seed=i)
+        b.reset(seed=i)
+    together[1].data.qvel[3] = np.nan  # goes bad in the next step
+    alone[1].data.qvel[3] = np.nan
+    actions = np.random.default_rng(0).uniform(0, 1, (3, 18))
+    expected = [env.step(u) for env, u in zip(alone, actions)]
+    got = step_many(together, actions)
+    for (obs_a, r_a, done_a, info_a), (obs_b, r_b, done_b, info_b) in zip(expected, got):
+        np.testing.assert_array_equal(obs_a, obs_b)
+        assert (r_a, done_a, info_a) == (r_b, done_b, info_b)
+    assert [g[3]["nonfinite_sim"] for g in got] == [False, True, False]
+    with pytest.raises(ValueError, match="one EnvConfig"):
+        step_many([CpuRunEnv(), CpuRunEnv(difficulty=1)], np.zeros((2, 18)))

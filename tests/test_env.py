@@ -174,8 +174,8 @@ def test_mjx_agrees_with_c_mujoco_over_130_control_steps_in_float64(tmp_path, fl
 
 
 def test_mjx_in_float32_stays_close_to_c_mujoco_until_the_fall(flat_no_reset):
-    """float32 rounding only: measured 1.35e-6 (m or rad) at most before the fall (step 118; seeds
-    1, 2: 1.6e-6, 1.5e-6), the OpenSim-like physics having no stiff constraint but the knees'.
+    """float32 rounding only: measured 1.5e-6 (m or rad) at most before the fall (step 118; seeds
+    1, 2: 3.6e-6, 1.2e-6), the OpenSim-like physics having no stiff constraint but the knees'.
     200 steps: the shape of the passive fall's rollout, so that its compiled program serves."""
     actions = random_excitations(200)
     _, traj = flat_no_reset.rollout(first(flat_no_reset.reset_batch(n=1)), jnp.asarray(actions, jnp.float32))
@@ -316,8 +316,8 @@ def test_parked_obstacle_slot_just_touches_the_toes():
     centres = cpu.data.geom_xpos[cpu.stepper.physics.sphere_geoms]
     depth = 0.1 + cpu.stepper.physics.sphere_radius - np.linalg.norm(centres - [0.0, -0.1, 0.0], axis=1)
     assert (depth > 0).tolist() == [False, True, False, True] and np.all(depth[[1, 3]] < 2e-4), depth
-    force, _ = contact.obstacle_contacts(np, cpu.stepper.physics.obstacle, centres, cpu.stepper.physics.sphere_radius,
-                                         cpu.stepper._sphere_jacobians(cpu.data), np.zeros(cpu.model.nv),
+    force, _, _ = contact.obstacle_contacts(np, cpu.stepper.physics.obstacle, centres, cpu.stepper.physics.sphere_radius,
+                                         cpu.stepper.sphere_jacobians(cpu.data), np.zeros(cpu.model.nv),
                                          np.array([[0.0, -0.1]]), np.array([0.1]))
     assert 0 < np.abs(force).max() < 1.0
 

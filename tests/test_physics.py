@@ -33,8 +33,8 @@ def test_the_reset_starts_every_fiber_at_opensims_default_and_relaxes_it_apart(e
 
 def test_fibers_after_the_first_step_are_opensims(env):
     """Spec 2.10, measured in OpenSim 4.6: after the first 10 ms at zero excitation the fibers are
-    hamstrings 0.0782, bifemsh 0.1344, glut_max 0.1606, ... m. Here within 0.1 % of l_opt for the
-    muscles whose tendons carry force, and within 1.7 % for the four whose tendons are slack
+    hamstrings 0.0782, bifemsh 0.1344, glut_max 0.1606, ... m. Here within 0.24 % of l_opt for the
+    muscles whose tendons carry force, and within 2.4 % for the four whose tendons are slack
     (hamstrings, gastroc, soleus, tib_ant: shortening fast for their first 10-30 ms, with no force
     on the skeleton), the backward Euler step's error (half at half the step)."""
     opensim = np.array([0.0782, 0.1344, 0.1606, 0.1302, 0.0901, 0.0958, 0.0612, 0.0503, 0.0771])
@@ -44,7 +44,7 @@ def test_fibers_after_the_first_step_are_opensims(env):
     lopt = env.stepper.physics.muscles.optimal_fiber_length
     slack = np.isin(np.arange(9), [0, 6, 7, 8])
     error = np.abs(fiber[:9] - opensim) / lopt[:9]
-    assert np.all(error[~slack] < 0.002) and np.all(error[slack] < 0.02), error  # 1e-4 m rounding of the spec
+    assert np.all(error[~slack] < 0.005) and np.all(error[slack] < 0.03), error  # and 1e-4 m rounding of the spec
     np.testing.assert_allclose(fiber[9:], fiber[:9], rtol=1e-9)  # left as right
 
 
@@ -60,13 +60,13 @@ def test_fibers_after_the_first_step_against_the_reference_env(env):
     actions = rng.uniform(0, 1, (3, 18))
     env.reset(obstacles=np.zeros((0, 3)))
     lopt = env.stepper.physics.muscles.optimal_fiber_length
-    for a in actions:  # measured at most 2.6 % of l_opt (soleus, slack), 0.9 % for the others
+    for a in actions:  # measured at most 2.7 % of l_opt (soleus, slack), 1.4 % for the others
         ref.step(a)
         env.step(a)
         theirs = np.array([muscles.get(i).getFiberLength(ref._state) for i in range(18)])
         np.testing.assert_allclose(env.data.userdata[physics.FIBER_LENGTH], theirs, atol=0.03 * lopt.min())
         np.testing.assert_allclose(env.activations(), [muscles.get(i).getActivation(ref._state) for i in range(18)],
-                                   atol=1e-2)  # measured 5.3e-3 (an explicit midpoint step at 1.25 ms)
+                                   atol=5e-3)  # measured 7.2e-4 (a Runge-Kutta step of 2.5 ms)
 
 
 def test_settings_are_checked():
@@ -79,7 +79,7 @@ def test_settings_are_checked():
         CpuRunEnv(timestep=0.003)
     with pytest.raises(ValueError, match="physics must be one of"):
         CpuRunEnv(physics="bullet")
-    assert CpuRunEnv(timestep=0.0025).n_substeps == 4
+    assert CpuRunEnv().n_substeps == 4 and CpuRunEnv(timestep=0.00125).n_substeps == 8  # 2.5 ms by default
 
 
 @pytest.mark.parametrize("physics_name", ["opensim", "mujoco"])

@@ -13,7 +13,7 @@ import pytest
 from l2r_jax.cpu_env import CpuRunEnv
 from l2r_jax.obstacles import obstacles_2017
 from l2r_jax.policy import load_policy, save_policy
-from l2r_jax.run import main, make_env, policy_observation, run_episode
+from l2r_jax.run import main, make_env, policy_observation, run_episode, run_episodes
 from l2r_jax.transform import OBS_LAYOUTS, transformed_observation
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -86,6 +86,32 @@ def test_cli_allows_another_difficulty_and_says_so(policy_files, capsys):
     assert "difficulty 0" in captured.err and "trained at difficulty 2" in captured.err
     episode, summary = _lines(captured.out)
     assert episode["difficulty"] == 0 and summary["policy_difficulty"] == 2
+
+
+def test_episodes_side_by_side_give_the_results_of_one_at_a_time(policy_files):
+    """``run_episodes`` (``--batch``): lockstep envs, the laws evaluated for all at once, each env
+    taking the next seed as its episode ends: the same numbers, in seed order."""
+    policy = load_policy(policy_files["transformed57"])
+    seeds = [3, 4, 5, 6, 7]
+    alone = [run_episode(policy, make_env(policy, max_episode_steps=40), s) for s in seeds]
+    envs = [make_env(policy, max_episode_steps=40) for _ in range(2)]
+    assert run_episodes(policy, envs, seeds) == alone
+    assert len({r["distance_m"] for r in alone}) == len(seeds)  # five different courses
+
+
+def test_cli_runs_a_policy_on_its_own_physics_and_warns_on_another(tmp_path, policy_files, capsys):
+    """A policy file records its physics; one from before the setting was trained on "mujoco"."""
+    policy = load_policy(policy_files["raw41"])
+    older = {k: v for k, v in policy.env.items() if k != "physics"}
+    save_policy(tmp_path / "old.npz", list(policy.layers), algo="test", obs_layout="raw41", activation="tanh",
+                output="sigmoid", env=older)
+    assert main([str(tmp_path / "old.npz"), "--max-episode-steps", "3"]) == 0
+    captured = capsys.readouterr()
+    assert _lines(captured.out)[-1]["physics"] == "mujoco" and "warning" not in captured.err
+    assert main([str(policy_files["raw41"]), "--max-episode-steps", "3", "--physics", "mujoco"]) == 0
+    captured = capsys.readouterr()
+    assert _lines(captured.out)[-1]["physics"] == "mujoco"
+    assert "warning: running on the mujoco physics a policy trained on the opensim physics" in captured.err
 
 
 def test_episode_e_runs_the_graded_course_of_seed_s_plus_e(policy_files):
@@ -264,9 +290,9 @@ def test_same_trajectory_as_the_mjx_env(policy_files, mjx_closed_loop, seed):
     """Closed loop on both sides, one policy per layout; MJX float32 vs C MuJoCo float64.
 
     Measured over 100 control steps (seeds 0, 1, 2, 5, both layouts; the OpenSim-like physics):
-    positions agree to 2.9e-4 (m, rad), pelvis x, y to 1.7e-4 m, velocities to 1.1e-3 (m/s, rad/s),
-    excitations to 4.5e-5, policy observations to 1.1e-3, rewards per agent step to 1.3e-5 m; the
-    bounds are 3x or more those.
+    positions agree to 6.1e-5 (m, rad), pelvis x, y to 1.5e-5 m, velocities to 8.5e-4 (m/s, rad/s),
+    excitations to 3.5e-5, policy observations to 8.5e-4, rewards per agent step to 3.8e-6 m; the
+    bounds are 5x or more those.
     """
     run, params = mjx_closed_loop
     policies = {layout: load_policy(path) for layout, path in policy_files.items()}
