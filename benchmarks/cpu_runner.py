@@ -4,7 +4,7 @@
 
 Runs ``run_episodes`` (C MuJoCo ``CpuRunEnv`` + observation layout + numpy MLP, resets included)
 with a random policy for each configuration, one episode at a time and ``--batch`` side by side
-(``python -m l2r_jax.run --episodes N`` runs 32), without and with video rendering, against the
+(``python -m l2r_jax.run --episodes N`` runs up to 64), without and with video rendering, against the
 target of 5,000 control steps/s; then profiles one control step of one env: the physics steps,
 observation, layout transform and policy forward, in microseconds. No JAX is imported.
 """

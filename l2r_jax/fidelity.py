@@ -300,7 +300,7 @@ def table(report: dict) -> list[dict]:
 
     for key, target in (("angle_rms_deg_0.3s", TARGETS["angle_rms_deg_0.3s"]),
                         ("angle_rms_deg_1.0s", TARGETS["angle_rms_deg_1.0s"])):
-        row(f"open-loop angles, RMS over {key[-4:]} (worst pattern, deg)", target,
+        row(f"open-loop angles, RMS over {key[-4:-1]} s (worst pattern, deg)", target,
             {ph: worst({n: r[ph] for n, r in rp.items()}, key) for ph in report["physics"]}, "{:.2f}")
     zero = rp["constant 0"]
     row("zero excitation: fall time error (s)", TARGETS["zero_fall_time_s"],
@@ -352,12 +352,12 @@ def summary(report: dict) -> str:
               "x at fall (m) | highest pelvis (m) |", "|---|---|---|---|---|---|---|---|"]
     for name, row in report["replays"].items():
         ref = row["reference"]
-        lines.append(f"| {name} | OpenSim | | | | {ref['fall_s']} | {ref['fall_x_m']:.3f} | {ref['peak_height_m']:.4f} |")
+        fall = lambda r: (f"{r['fall_s']:.2f}", f"{r['fall_x_m']:.3f}") if r["fall_s"] is not None else ("-", "-")
+        lines.append(f"| {name} | OpenSim | | | | {' | '.join(fall(ref))} | {ref['peak_height_m']:.4f} |")
         for ph in physics:
             r = row[ph]
-            fall_x = f"{r['fall_x_m']:.3f}" if r["fall_x_m"] is not None else "-"
             lines.append(f"| | {ph} | {r['angle_rms_deg_0.3s']:.2f} | {r['angle_rms_deg_1.0s']:.2f} | "
-                         f"{r['pelvis_xy_rms_cm_1.0s']:.2f} | {r['fall_s'] or '-'} | {fall_x} | {r['peak_height_m']:.4f} |")
+                         f"{r['pelvis_xy_rms_cm_1.0s']:.2f} | {' | '.join(fall(r))} | {r['peak_height_m']:.4f} |")
     stand = report["statics"]["standing"]
     lines += ["", "## Standing at the default pose: vertical force per sphere (N)", "",
               "| sphere | OpenSim | " + " | ".join(physics) + " |", "|---|---|" + "---|" * len(physics)]

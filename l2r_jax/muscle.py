@@ -350,11 +350,15 @@ def implicit_fiber_step(xp, p: Thelen2003, activation, fiber_length, mt_length, 
 
     The fiber ODE is stiff (its rate reaches 10^4 1/s at low activation) and its curves have kinks,
     so the step solves the implicit equation by ``iterations`` Newton steps from ``guess`` (the last
-    step's velocity times ``dt`` is a good one); the residual's slope 1 - dt dv/dl is clamped to >= 1
-    (dv/dl > 0 happens only where f_AL falls faster than the force rises), which keeps each step
-    a contraction."""
-    x = fiber_length + dt * guess
+    step's velocity times ``dt`` is a good one), kept within [l, l + dt v(l)]: where v falls with l,
+    as it does but near the minimum fiber length (the pennation reaching its maximum), the root lies
+    there, and an iterate thrown past that kink cannot run away. The residual's slope 1 - dt dv/dl
+    is clamped to >= 1 (a contraction where dv/dl > 0)."""
+    v, _ = fiber_velocity(xp, p, activation, fiber_length, mt_length)
+    explicit = fiber_length + dt * v
+    low, high = xp.minimum(fiber_length, explicit), xp.maximum(fiber_length, explicit)
+    x = xp.clip(fiber_length + dt * guess, low, high)
     for _ in range(iterations):
         v, dv = fiber_velocity(xp, p, activation, x, mt_length)
-        x = x - (x - fiber_length - dt * v) / xp.maximum(1.0 - dt * dv, 1.0)
+        x = xp.clip(x - (x - fiber_length - dt * v) / xp.maximum(1.0 - dt * dv, 1.0), low, high)
     return x, (x - fiber_length) / dt

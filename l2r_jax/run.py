@@ -33,7 +33,7 @@ from l2r_jax.task import CONTROL_DT, FALL_HEIGHT, PHYSICS, EnvConfig
 from l2r_jax.transform import N_OBSTACLES_AHEAD, transformed57_one
 
 _DEFAULTS = EnvConfig()
-BATCH = 32  # episodes in lockstep: the OpenSim-like physics' numpy laws evaluated for all at once
+BATCH = 64  # episodes in lockstep: the OpenSim-like physics' numpy laws evaluated for all at once
 
 
 POLICY_PHYSICS_BEFORE = "mujoco"  # the physics of policies whose file records none (made before the setting)

@@ -174,8 +174,8 @@ def test_mjx_agrees_with_c_mujoco_over_130_control_steps_in_float64(tmp_path, fl
 
 
 def test_mjx_in_float32_stays_close_to_c_mujoco_until_the_fall(flat_no_reset):
-    """float32 rounding only: measured 1.5e-6 (m or rad) at most before the fall (step 118; seeds
-    1, 2: 3.6e-6, 1.2e-6), the OpenSim-like physics having no stiff constraint but the knees'.
+    """float32 rounding only: measured 1.0e-6 (m or rad) at most before the fall (step 118; seeds
+    1, 2: 1.4e-6, 1.1e-6), the OpenSim-like physics having no stiff constraint but the knees'.
     200 steps: the shape of the passive fall's rollout, so that its compiled program serves."""
     actions = random_excitations(200)
     _, traj = flat_no_reset.rollout(first(flat_no_reset.reset_batch(n=1)), jnp.asarray(actions, jnp.float32))
