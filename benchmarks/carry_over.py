@@ -7,7 +7,7 @@ trajectory, and a single replay in another simulator is one more. This runs each
 difficulty 0 in both simulators with Gaussian noise of std ``--noise`` added to its excitations
 at every agent step (before the env clips them to [0, 1]): ``--episodes`` episodes of
 ``--steps`` control steps (10 ms) in MJX on the default JAX device (float32,
-``l2r_jax.evaluate.make_episodes``, the policy in numpy by host callback as in
+``l2r_jax.training.evaluate.make_episodes``, the policy in numpy by host callback as in
 ``benchmarks/eval_policy.py``; float64 with ``JAX_ENABLE_X64=1``) and in C MuJoCo (float64,
 ``l2r_jax.run.run_episode``). A fall is an episode that ends before ``--steps`` (in MJX a
 non-finite simulation also ends one). Noise 0 runs one episode per simulator (all are the same).
@@ -22,19 +22,17 @@ from __future__ import annotations
 
 import argparse
 import json
-import sys
 import time
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-import jax  # noqa: E402
-import numpy as np  # noqa: E402
+import jax
+import numpy as np
 
-from benchmarks.eval_policy import host_act, policy_env  # noqa: E402
-from l2r_jax import run  # noqa: E402
-from l2r_jax.evaluate import make_episodes  # noqa: E402
-from l2r_jax.policy import PolicyFileError, load_policy  # noqa: E402
+from eval_policy import host_act, policy_env
+from l2r_jax import run
+from l2r_jax.training.evaluate import make_episodes
+from l2r_jax.policy import PolicyFileError, load_policy
 
 
 class NoisyPolicy:

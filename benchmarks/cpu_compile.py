@@ -24,7 +24,7 @@ SETTINGS = {"fusion emitters on (jaxlib's default)": "--xla_cpu_use_fusion_emitt
 CHILD = """
 import json, sys
 import l2r_jax
-from l2r_jax.speed import mjx_rate
+from speed import mjx_rate
 env = l2r_jax.RunEnv()
 for n in map(int, sys.argv[2:]):
     rate, compile_s, _ = mjx_rate(env, n, int(sys.argv[1]))
@@ -40,7 +40,7 @@ def main():
     p.add_argument("--json", help="write the rows here")
     args = p.parse_args()
     from l2r_jax.compat import XLA_CPU_FLAGS, jaxlib_version
-    from l2r_jax.system import cpu_model
+    from l2r_jax.training.system import cpu_model
 
     if SETTINGS["fusion emitters off (l2r_jax's)"] not in XLA_CPU_FLAGS:  # compat sets it where jaxlib knows it
         sys.exit(f"cpu_compile.py: jaxlib {'.'.join(map(str, jaxlib_version()))} has no "

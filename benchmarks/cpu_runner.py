@@ -19,18 +19,17 @@ import tempfile
 import time
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from l2r_jax import render  # noqa: E402  (first: picks a headless GL backend)
-from l2r_jax.run import BATCH, make_env, policy_observation, run_episode, run_episodes  # noqa: E402
+from l2r_jax import render  # (first: picks a headless GL backend)
+from l2r_jax.run import BATCH, make_env, policy_observation, run_episode, run_episodes
 
-import mujoco  # noqa: E402
-import numpy as np  # noqa: E402
+import mujoco
+import numpy as np
 
-from l2r_jax.policy import load_policy, save_policy  # noqa: E402
-from l2r_jax.system import cpu_model  # noqa: E402
-from l2r_jax.task import PHYSICS  # noqa: E402
-from l2r_jax.transform import OBS_LAYOUTS  # noqa: E402
+from l2r_jax.policy import load_policy, save_policy
+from l2r_jax.training.system import cpu_model
+from l2r_jax.envs.task import PHYSICS
+from l2r_jax.envs.transform import OBS_LAYOUTS
 
 TARGET = 5000.0  # control steps/s
 HIDDEN = (256, 256)  # DDPG's larger actor; layer norm on

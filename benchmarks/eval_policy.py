@@ -2,7 +2,7 @@
 
     python benchmarks/eval_policy.py runs/.../policy.npz [--envs 32] [--precisions float32 default]
 
-Runs ``l2r_jax.evaluate`` (the training evaluation: ``--envs`` envs from the courses of
+Runs ``l2r_jax.training.evaluate`` (the training evaluation: ``--envs`` envs from the courses of
 ``--seed``, 500- and 1000-control-step episodes) on the policy file's env settings, with the
 policy itself evaluated by ``l2r_jax.policy`` in numpy (a host callback), so that only the
 simulation differs from the CPU runner (``python -m l2r_jax.run``). One row per
@@ -13,19 +13,17 @@ from __future__ import annotations
 
 import argparse
 import json
-import sys
 import time
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-import jax  # noqa: E402
-import jax.numpy as jnp  # noqa: E402
+import jax
+import jax.numpy as jnp
 
-from l2r_jax.evaluate import make_evaluate  # noqa: E402
-from l2r_jax.policy import load_policy  # noqa: E402
-from l2r_jax.run import env_settings  # noqa: E402
-from l2r_jax.wrappers import make_env  # noqa: E402
+from l2r_jax.training.evaluate import make_evaluate
+from l2r_jax.policy import load_policy
+from l2r_jax.run import env_settings
+from l2r_jax.envs.wrappers import make_env
 
 
 def host_act(policy):

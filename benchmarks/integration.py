@@ -1,10 +1,10 @@
-"""How the OpenSim-like physics integrates: each choice of ``l2r_jax.physics`` against OpenSim 4.6.
+"""How the OpenSim-like physics integrates: each choice of ``l2r_jax.physics.step`` against OpenSim 4.6.
 
     python benchmarks/integration.py [--json out.json]      # needs pip install -e ".[reference]"
 
 1. Integration choices (C MuJoCo, float64): the physics step, the Newton iterations of the
    implicit fiber step and the reset transient's duration, each changed from the defaults alone,
-   measured as the fidelity report measures (``l2r_jax.fidelity``: open-loop replays of its
+   measured as the fidelity report measures (``l2r_jax.opensim.fidelity``: open-loop replays of its
    patterns from the 2017 reset against ``ReferenceEnv``).
 2. Numerical stability per physics step: the largest growth of a 1e-10 rad perturbation of the
    pelvis tilt over 12 runs (4 seeds x random, bang-bang and full excitation, until the fall),
@@ -20,12 +20,12 @@ import json
 
 import numpy as np
 
-from l2r_jax import fidelity
-from l2r_jax import model as mdl
-from l2r_jax.cpu_env import CpuRunEnv
-from l2r_jax.physics import NEWTON_ITERATIONS, TIMESTEP, TRANSIENT_SECONDS, Physics
-from l2r_jax.reference import ReferenceEnv
-from l2r_jax.task import CONTROL_DT, FALL_HEIGHT
+from l2r_jax.opensim import fidelity
+from l2r_jax.envs import model as mdl
+from l2r_jax.envs.cpu_env import CpuRunEnv
+from l2r_jax.physics.step import NEWTON_ITERATIONS, TIMESTEP, TRANSIENT_SECONDS, Physics
+from l2r_jax.opensim.reference import ReferenceEnv
+from l2r_jax.envs.task import CONTROL_DT, FALL_HEIGHT
 
 CHOICES = [  # (label, timestep s, Newton iterations, transient s)
     ("defaults", TIMESTEP, NEWTON_ITERATIONS, TRANSIENT_SECONDS),

@@ -27,9 +27,9 @@ import mujoco
 import numpy as np
 from mujoco import mjx
 
-from l2r_jax import model as mdl
-from l2r_jax import paths
-from l2r_jax.physics import Physics
+from l2r_jax.envs import model as mdl
+from l2r_jax.physics import paths
+from l2r_jax.physics.step import Physics
 
 
 def best_time(fn, *args, repeats: int = 20) -> float:

@@ -2,7 +2,7 @@
 
     python benchmarks/plot_runs.py --out curves.png RUN_DIR [RUN_DIR ...] [--episode-steps 500 1000]
 
-Reads each run's ``metrics.csv`` (``l2r_jax.training``) and draws, per evaluation episode
+Reads each run's ``metrics.csv`` (``l2r_jax.training.loop``) and draws, per evaluation episode
 length, the mean evaluation distance (m) against wall time (s, compiling included), one line
 per run labelled by its folder name, with the report's best DDPG result (7.34 m) for reference.
 """
@@ -10,11 +10,9 @@ per run labelled by its folder name, with the report's best DDPG result (7.34 m)
 from __future__ import annotations
 
 import argparse
-import sys
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
-from l2r_jax import training  # noqa: E402
+from l2r_jax.training import logs
 
 REPORT_BEST_M = 7.34  # the report's DDPG, 500-step test episode, after 4M env steps
 
@@ -35,7 +33,7 @@ def main():
     for ax, steps in zip(axes[0], args.episode_steps):
         key = f"eval/distance_m_{steps}"
         for i, run in enumerate(args.runs):
-            pts = [(r["wall_s"], r[key]) for r in training.read_metrics(run) if key in r]
+            pts = [(r["wall_s"], r[key]) for r in logs.read_metrics(run) if key in r]
             if not pts:
                 raise SystemExit(f"{run}/metrics.csv has no {key} column")
             # matplotlib's 10 colours, then again dashed, so that no two runs look alike

@@ -24,9 +24,9 @@ import json
 import sys
 from pathlib import Path
 
-from train_curves import evaluations, train, train_run
+from train_curves import evaluations, train_run
 
-from l2r_jax import training
+from l2r_jax.training import cli, loop
 
 BUDGETS = (500_000, 1_000_000, 2_000_000, 4_000_000, 8_000_000)
 # The six presets, then the settings at 256 envs that beat the report at every budget on one H100
@@ -99,14 +99,14 @@ def main():
         return
     for overrides in args.run or RUNS:
         settings = dict(total_steps=max(args.budgets), eval_every=args.eval_every or max(args.budgets),
-                        eval_at=train._override_value(sorted(args.budgets)),
+                        eval_at=cli._override_value(sorted(args.budgets)),
                         checkpoint_every=max(args.budgets), eval_episode_steps="[500,1000]")
         if args.max_minutes is not None:
             settings["max_minutes"] = args.max_minutes
         stopped = None
         try:
             run_dir = train_run(overrides, args.out, **settings)
-        except training.TrainingInterrupted as e:
+        except loop.TrainingInterrupted as e:
             run_dir, stopped = e.run_dir, e
         record(overrides, run_dir)
         if stopped is not None:

@@ -18,13 +18,12 @@ import runpy
 import sys
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
-import l2r_jax  # noqa: E402, F401  (before jax: its XLA flag)
-import flax.linen.linear  # noqa: E402
-import jax  # noqa: E402
-import jax.numpy as jnp  # noqa: E402
-import numpy as np  # noqa: E402
-from jax import lax  # noqa: E402
+import l2r_jax  # noqa: F401  (before jax: its XLA flag)
+import flax.linen.linear
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jax import lax
 
 MANTISSA_BITS_DROPPED = 13  # float32 keeps 23, TF32 10
 

@@ -8,7 +8,8 @@ Every control step is 10 ms of simulated time (``n_substeps`` physics steps), wi
 excitations drawn every step, the observation and the reward included. Rows for each
 ``--physics`` (``EnvConfig.physics``); ``--obstacles N``: also difficulty 2 with 10 obstacles at N
 envs; ``--nonfinite-steps S``: count the control steps whose physics went non-finite over S
-random-excitation steps at difficulty 2 with 10 obstacles. Prints a markdown table; ``--json``
+random-excitation steps at difficulty 2 with 10 obstacles; ``--opensim-steps S``: time OpenSim
+(needs ``pip install -e ".[reference]"``). Prints a markdown table; ``--json``
 also writes the rows.
 """
 
@@ -22,9 +23,9 @@ import mujoco
 from mujoco import mjx
 
 import l2r_jax
-from l2r_jax.speed import c_mujoco_rate, mjx_rate, nonfinite_count
-from l2r_jax.system import cpu_model
-from l2r_jax.task import PHYSICS
+from speed import c_mujoco_rate, mjx_rate, nonfinite_count, opensim_rate
+from l2r_jax.training.system import cpu_model
+from l2r_jax.envs.task import PHYSICS
 
 
 LEVERS = [  # (label, RunEnv settings, physics options changed for profiling only)
@@ -53,6 +54,8 @@ def main():
     p.add_argument("--only", nargs="+", help="time only the levers whose label contains one of these words")
     p.add_argument("--nonfinite-steps", type=int, default=0,
                    help="control steps of the non-finite count (difficulty 2, 10 obstacles; 0: skip)")
+    p.add_argument("--opensim-steps", type=int, default=0,
+                   help="also time OpenSim 4.6 (ReferenceEnv, accuracy 1e-3) over this many control steps (0: skip)")
     p.add_argument("--json", help="write the rows here")
     args = p.parse_args()
     device = jax.devices()[0]
@@ -108,6 +111,12 @@ def main():
                      "control_steps_per_s": rate})
         save()
         print(f"C MuJoCo ({physics}), one thread: {rate:,.0f} control steps/s", flush=True)
+    if args.opensim_steps:
+        rate = opensim_rate(args.opensim_steps)
+        rows.append({"physics": "OpenSim 4.6", "config": "ReferenceEnv, accuracy 1e-3", "num_envs": 1,
+                     "control_steps_per_s": rate})
+        save()
+        print(f"OpenSim 4.6 (the original, accuracy 1e-3): {rate:,.0f} control steps/s", flush=True)
 
 
 if __name__ == "__main__":

@@ -17,12 +17,9 @@ from __future__ import annotations
 import argparse
 import json
 import re
-import sys
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
-import train  # noqa: E402  (the repo's train.py: its Hydra composition)
-from l2r_jax import training  # noqa: E402
+from l2r_jax.training import cli, logs, loop
 
 REPORT_BEST_M = 7.34  # the report's DDPG, 500-step test episode, after 4M steps
 
@@ -36,15 +33,15 @@ def train_run(overrides: str, out: Path, **settings) -> Path:
     """Train ``python train.py OVERRIDES`` in ``out/<run_name>`` with ``settings`` (TrainConfig keys) on top."""
     fixed = [f"run_dir={out / run_name(overrides)}", "progress=false", "eval_envs=32",
              *(f"{k}={v}" for k, v in settings.items())]
-    return training.train(train.compose(overrides.split() + fixed))
+    return loop.train(cli.compose(overrides.split() + fixed))
 
 
 def evaluations(run_dir: Path) -> list[dict[str, float]]:
-    return [r for r in training.read_metrics(run_dir) if "eval/distance_m_500" in r]
+    return [r for r in logs.read_metrics(run_dir) if "eval/distance_m_500" in r]
 
 
 def summarize(overrides: str, run_dir: Path) -> dict:
-    rows, evals = training.read_metrics(run_dir), evaluations(run_dir)
+    rows, evals = logs.read_metrics(run_dir), evaluations(run_dir)
     beat = next((r["wall_s"] for r in evals if r["eval/distance_m_500"] > REPORT_BEST_M), None)
     best = max(evals, key=lambda r: r["eval/distance_m_500"])
     steady = [r["perf/env_steps_per_s"] for r in rows[1:]] or [rows[0]["perf/env_steps_per_s"]]  # first: compiling

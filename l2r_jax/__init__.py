@@ -9,8 +9,8 @@ from l2r_jax.compat import apply_xla_cpu_flags
 apply_xla_cpu_flags()
 
 _EXPORTS = {
-    "RunEnv": "l2r_jax.env", "Course": "l2r_jax.env", "EnvConfig": "l2r_jax.task",
-    "observation": "l2r_jax.task", "obstacles_2017": "l2r_jax.obstacles",
+    "RunEnv": "l2r_jax.envs.mjx_env", "Course": "l2r_jax.envs.mjx_env", "EnvConfig": "l2r_jax.envs.task",
+    "observation": "l2r_jax.envs.task", "obstacles_2017": "l2r_jax.envs.obstacles",
 }
 __all__ = list(_EXPORTS)
 

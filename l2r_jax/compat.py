@@ -15,7 +15,7 @@ its CPU backend; a flag the user's ``XLA_FLAGS`` already names is left as the us
   ("Unknown flag in XLA_FLAGS"), on a GPU machine too: the flag is set below jaxlib 0.11 only.
 
 brax 0.14.2 on jax >= 0.10: brax's PPO calls ``jax.device_put_replicated``, which jax 0.10
-removed; ``install_jax_shims_for_brax`` (called by ``l2r_jax.ppo``) puts a faithful one back.
+removed; ``install_jax_shims_for_brax`` (called by ``l2r_jax.agents.ppo``) puts a faithful one back.
 """
 
 from __future__ import annotations
@@ -105,7 +105,7 @@ def install_jax_shims_for_brax() -> list[str]:
     replicates its training state with ``jax.device_put_replicated``, deprecated in jax 0.8.1 and
     removed from the namespace in 0.10 (AttributeError). Nothing else on PPO's path (rollouts,
     SGD, brax's evaluator, ``pmap.assert_is_replicated``) breaks on jax 0.10.2: ``tests/test_ppo.py``
-    runs ``ppo.train`` end to end. ``l2r_jax.ppo.train_ppo`` calls this. Remove it (and that call)
+    runs ``ppo.train`` end to end. ``l2r_jax.agents.ppo.train_ppo`` calls this. Remove it (and that call)
     once a brax release that no longer calls ``jax.device_put_replicated`` is pinned.
     """
     import jax

@@ -1,4 +1,5 @@
-"""A batched rollout of RunEnv with random excitations: the quickest check that everything works.
+"""A batched rollout of RunEnv with random excitations: the quickest check that everything works
+(timings: ``benchmarks/throughput.py``).
 
     python -m l2r_jax.demo --num-envs 64 --steps 200 --difficulty 2
 """
@@ -6,7 +7,6 @@
 from __future__ import annotations
 
 import argparse
-import time
 
 import jax
 import jax.numpy as jnp
@@ -35,12 +35,9 @@ def main(argv=None):
 
     key_reset, key_act = jax.random.split(jax.random.PRNGKey(args.seed))
     state = jax.jit(jax.vmap(env.reset))(jax.random.split(key_reset, args.num_envs))
-    t = time.perf_counter()
     state, (reward, done, nonfinite) = jax.block_until_ready(rollout(state, key_act))
-    elapsed = time.perf_counter() - t
     episodes = int(jnp.sum(done))
-    print(f"{jax.devices()[0].device_kind}: {args.num_envs} envs x {args.steps} steps of random excitations "
-          f"in {elapsed:.1f} s (compile included)")
+    print(f"{jax.devices()[0].device_kind}: {args.num_envs} envs x {args.steps} steps of random excitations")
     print(f"episodes ended: {episodes}; mean reward per env: {float(jnp.mean(jnp.sum(reward, 0))):.3f} m; "
           f"non-finite simulations: {int(jnp.sum(nonfinite))}")
 

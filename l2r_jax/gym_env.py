@@ -8,7 +8,7 @@
     obs, reward, terminated, truncated, info = env.step(env.action_space.sample())
 
 Observations are float32 in the ``obs_layout`` ("raw41", the graded observation, or
-"transformed57", ``l2r_jax.transform``); actions are the 18 muscle excitations in [0, 1].
+"transformed57", ``l2r_jax.envs.transform``); actions are the 18 muscle excitations in [0, 1].
 Each action is held ``frame_skip`` control steps of 10 ms (rewards summed). ``terminated``: the
 pelvis fell below 0.65 m (or the simulation went non-finite); ``truncated``: ``max_episode_steps``
 control steps (the graded 1000) were reached. ``reset()`` without a seed draws the course seed from
@@ -27,11 +27,11 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from l2r_jax.cpu_env import CpuRunEnv
+from l2r_jax.envs.cpu_env import CpuRunEnv
 from l2r_jax.names import MUSCLE_NAMES
 from l2r_jax.run import policy_observation
-from l2r_jax.task import CONTROL_DT, FALL_HEIGHT
-from l2r_jax.transform import OBS_LAYOUTS
+from l2r_jax.envs.task import CONTROL_DT, FALL_HEIGHT
+from l2r_jax.envs.transform import OBS_LAYOUTS
 
 ENV_ID = "L2R-v0"
 

@@ -19,7 +19,7 @@ Every array is float32 and finite, and ``obs_std > 0``. The forward pass is
     x = (obs - obs_mean) / obs_std
     x = act(LN_i(x @ w{i} + b{i}))             for each hidden layer i
     y = x @ w{n-1} + b{n-1}
-    action = sigmoid(y)                         output "sigmoid" (l2r_jax.networks.MLP: DDPG, NAF)
+    action = sigmoid(y)                         output "sigmoid" (l2r_jax.agents.networks.MLP: DDPG, NAF)
     action = (tanh(y[:18]) + 1) / 2             output "tanh01" (Brax PPO: y = (loc, scale) [36];
                                                 tanh(loc), its deterministic action, mapped to [0, 1])
 
@@ -42,7 +42,7 @@ import numpy as np
 FORMAT = "l2r_jax.policy/1"
 OBS_SIZES = {"raw41": 41, "transformed57": 57}
 ACTION_SIZE = 18
-LAYER_NORM_EPS = 1e-6  # as l2r_jax.networks
+LAYER_NORM_EPS = 1e-6  # as l2r_jax.agents.networks
 
 
 def _sigmoid(x):
@@ -102,13 +102,13 @@ class Policy:
 
 
 def flax_mlp_layers(params: Mapping) -> tuple[list[Layer], list[Layer] | None]:
-    """(layers, layer_norms or None) of an ``l2r_jax.networks.MLP`` param dict (``dense_i``,
+    """(layers, layer_norms or None) of an ``l2r_jax.agents.networks.MLP`` param dict (``dense_i``,
     ``norm_i``; optionally wrapped in ``{"params": ...}``), as numpy float32."""
     params = params.get("params", params)
     n = _count(params, "dense_")
     n_norms = _count(params, "norm_")
     if set(params) != {f"dense_{i}" for i in range(n)} | {f"norm_{i}" for i in range(n_norms)}:
-        raise ValueError(f"not an l2r_jax.networks.MLP param dict: keys {sorted(params)}")
+        raise ValueError(f"not an l2r_jax.agents.networks.MLP param dict: keys {sorted(params)}")
     if n_norms not in (0, n - 1):
         raise ValueError(f"{n_norms} layer norms for {n - 1} hidden layers")
     layers = [_pair(params[f"dense_{i}"], "kernel") for i in range(n)]

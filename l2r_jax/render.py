@@ -132,7 +132,7 @@ class EpisodeVideo:
             raise ValueError(f"every must be an int >= 1, got {every!r}")
         if str(path).lower().endswith(".mp4") and (width % 2 or height % 2):
             raise ValueError(f"an .mp4's width and height must be even (H.264), got {width}x{height}")
-        from l2r_jax.task import CONTROL_DT
+        from l2r_jax.envs.task import CONTROL_DT
 
         self.every, self.frames, self._calls = every, 0, 0
         self._frame = FrameRenderer(model, width, height, camera)
@@ -165,9 +165,9 @@ def plot_episode(trajectory: dict, path, title: str | None = None) -> None:
     matplotlib.use("Agg")  # no display needed; no-op when already set
     import matplotlib.pyplot as plt
 
-    from l2r_jax.model import LEG_JOINTS
+    from l2r_jax.envs.model import LEG_JOINTS
     from l2r_jax.names import MUSCLE_NAMES
-    from l2r_jax.task import FALL_HEIGHT
+    from l2r_jax.envs.task import FALL_HEIGHT
 
     t, raw, act = trajectory["time"], trajectory["raw_obs"], trajectory["activations"]
     fig, (ax_q, ax_y, ax_a) = plt.subplots(3, 1, figsize=(10, 9), sharex=True,
@@ -195,7 +195,7 @@ def plot_episode(trajectory: dict, path, title: str | None = None) -> None:
 
 def probe(width: int = 64, height: int = 48) -> str | None:
     """None when a frame renders in this process, else why not."""
-    from l2r_jax import model as mdl
+    from l2r_jax.envs import model as mdl
 
     m = mdl.build(0)
     d = mujoco.MjData(m)

@@ -27,10 +27,10 @@ from l2r_jax import render as _render  # first: picks a headless GL backend befo
 
 import numpy as np
 
-from l2r_jax.cpu_env import CpuRunEnv, step_many
+from l2r_jax.envs.cpu_env import CpuRunEnv, step_many
 from l2r_jax.policy import Policy, PolicyFileError, load_policy
-from l2r_jax.task import CONTROL_DT, FALL_HEIGHT, PHYSICS, EnvConfig
-from l2r_jax.transform import N_OBSTACLES_AHEAD, transformed57_one
+from l2r_jax.envs.task import CONTROL_DT, FALL_HEIGHT, PHYSICS, EnvConfig
+from l2r_jax.envs.transform import N_OBSTACLES_AHEAD, transformed57_one
 
 _DEFAULTS = EnvConfig()
 BATCH = 64  # episodes in lockstep: the OpenSim-like physics' numpy laws evaluated for all at once
@@ -90,7 +90,7 @@ def run_episode(policy: Policy, env: CpuRunEnv, seed: int, *, frame_skip: int | 
     """One episode of ``policy`` on the graded course of ``seed``, until a fall or the step limit.
 
     Each action is repeated ``frame_skip`` control steps (default ``env.frame_skip`` as set by
-    ``make_env``, else 1), stopping at the end of the episode, as ``l2r_jax.wrappers.FrameSkip``;
+    ``make_env``, else 1), stopping at the end of the episode, as ``l2r_jax.envs.wrappers.FrameSkip``;
     transformed57 velocities span one control step. ``callback(env)`` runs after the reset and
     after every control step (e.g. to render frames).
 

@@ -9,7 +9,7 @@ import pytest
 from brax.envs.base import Env, State
 
 import l2r_jax
-from l2r_jax import original
+from l2r_jax.opensim import original
 
 NUM_ENVS = 8
 # tests/multidevice needs several devices, fixed when JAX starts: test_parallel.py runs it in a subprocess.
@@ -73,10 +73,10 @@ def round2():
 
 @pytest.fixture(scope="session")
 def osim_path():
-    """The original gait9dof18musc.osim (``python -m l2r_jax.original`` fetches it; .ci/run does)."""
+    """The original gait9dof18musc.osim (``python -m l2r_jax.opensim.original`` fetches it; .ci/run does)."""
     path = original.cached_path()
     if not path.is_file():
-        pytest.skip(f"original model not found at {path}: run `python -m l2r_jax.original` or set L2R_OSIM")
+        pytest.skip(f"original model not found at {path}: run `python -m l2r_jax.opensim.original` or set L2R_OSIM")
     return path
 
 

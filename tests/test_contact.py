@@ -1,10 +1,10 @@
-"""Simbody's Hunt-Crossley contact as OpenSim 4.6 runs it (l2r_jax.contact), against OpenSim."""
+"""Simbody's Hunt-Crossley contact as OpenSim 4.6 runs it (l2r_jax.physics.contact), against OpenSim."""
 
 import numpy as np
 import pytest
 
-from l2r_jax import contact
-from l2r_jax.cpu_env import CpuRunEnv
+from l2r_jax.physics import contact
+from l2r_jax.envs.cpu_env import CpuRunEnv
 
 FOOT = contact.Material.combine(6e5, 1.5, 6e5, 1.5, (0.8, 0.8, 0.0), transition_velocity=0.1)
 
@@ -39,7 +39,7 @@ def test_early_return_drops_the_rest_of_a_set():
 ])
 def test_foot_forces_are_opensims(q, qdot):
     pytest.importorskip("opensim", reason="OpenSim 4.6 not installed: pip install -e '.[reference]'")
-    from l2r_jax.reference import OsimStatics
+    from l2r_jax.opensim.reference import OsimStatics
 
     ref = OsimStatics().ground_contact(q, qdot)
     env = CpuRunEnv()

@@ -10,17 +10,17 @@ import mujoco
 import numpy as np
 import pytest
 
-from l2r_jax import model as mdl
-from l2r_jax.cpu_env import CpuRunEnv, step_many
-from l2r_jax.physics import PENDING_IMPULSE
-from l2r_jax.obstacles import obstacles_2017
-from l2r_jax.task import observation, reward
+from l2r_jax.envs import model as mdl
+from l2r_jax.envs.cpu_env import CpuRunEnv, step_many
+from l2r_jax.physics.step import PENDING_IMPULSE
+from l2r_jax.envs.obstacles import obstacles_2017
+from l2r_jax.envs.task import observation, reward
 
 from conftest import NUM_ENVS
 
 
 def test_imports_no_jax():  # system: the CPU runner's benchmark names the host CPU with it
-    code = "import sys, l2r_jax.cpu_env, l2r_jax.system; assert 'jax' not in sys.modules, 'jax imported'"
+    code = "import sys, l2r_jax.envs.cpu_env, l2r_jax.training.system; assert 'jax' not in sys.modules, 'jax imported'"
     subprocess.run([sys.executable, "-c", code], check=True, cwd=Path(__file__).parent.parent)
 
 

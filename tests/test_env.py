@@ -13,11 +13,11 @@ import numpy as np
 import pytest
 
 import l2r_jax
-from l2r_jax import model as mdl
-from l2r_jax import contact
-from l2r_jax import physics as physics_module
-from l2r_jax.cpu_env import CpuRunEnv
-from l2r_jax.obstacles import obstacles_2017
+from l2r_jax.envs import model as mdl
+from l2r_jax.physics import contact
+from l2r_jax.physics import step as physics_module
+from l2r_jax.envs.cpu_env import CpuRunEnv
+from l2r_jax.envs.obstacles import obstacles_2017
 
 from conftest import NUM_ENVS, zeros_action
 

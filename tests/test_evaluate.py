@@ -5,7 +5,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from l2r_jax.evaluate import make_episodes, make_evaluate
+from l2r_jax.training.evaluate import make_episodes, make_evaluate
 
 from conftest import Bandit
 

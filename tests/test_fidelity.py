@@ -12,13 +12,13 @@ import pytest
 
 pytest.importorskip("opensim", reason="OpenSim 4.6 not installed: pip install -e '.[reference]'")
 
-from l2r_jax import fidelity  # noqa: E402
+from l2r_jax.opensim import fidelity  # noqa: E402
 
 
 @pytest.fixture(scope="module")
 def report(tmp_path_factory):
     out = tmp_path_factory.mktemp("fidelity")
-    fidelity.run(out, speed=False)
+    fidelity.run(out)
     return out, json.loads((out / "fidelity.json").read_text())
 
 

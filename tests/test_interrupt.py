@@ -4,7 +4,7 @@ import signal
 
 import pytest
 
-from l2r_jax.interrupt import SIGNALS, StopOnSignal
+from l2r_jax.training.interrupt import SIGNALS, StopOnSignal
 
 
 def test_the_first_signal_asks_for_a_stop_and_the_process_goes_on(capsys):

@@ -9,7 +9,9 @@ import numpy as np
 import pytest
 from mujoco import mjx
 
-from l2r_jax import convert, model as mdl, osim, physics
+from l2r_jax.opensim import convert, osim
+from l2r_jax.envs import model as mdl
+from l2r_jax.physics import step as physics
 from l2r_jax.names import MUSCLE_NAMES
 
 # Default-pose body origins and centre of mass measured in OpenSim 4.6 (runenv-2017 spec), m.

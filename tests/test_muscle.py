@@ -1,14 +1,14 @@
-"""OpenSim 4.6's Thelen2003Muscle (l2r_jax.muscle): its curves, its fiber velocity, against OpenSim."""
+"""OpenSim 4.6's Thelen2003Muscle (l2r_jax.physics.muscle): its curves, its fiber velocity, against OpenSim."""
 
 import math
 
 import numpy as np
 import pytest
 
-from l2r_jax import model as mdl
-from l2r_jax import muscle
+from l2r_jax.envs import model as mdl
+from l2r_jax.physics import muscle
 from l2r_jax.names import MUSCLE_NAMES
-from l2r_jax.physics import Physics
+from l2r_jax.physics.step import Physics
 
 
 @pytest.fixture(scope="module")
@@ -103,7 +103,7 @@ def test_the_2017_reset_transient_follows_opensim_one_muscle_alone(p):
     backward Euler on a geometric grid (as ``physics.reset_transient``), against OpenSim at 1e-8:
     measured within 0.7 % of the force at 10 us, 100 us, 1 ms and 10 ms."""
     pytest.importorskip("opensim", reason="OpenSim 4.6 not installed: pip install -e '.[reference]'")
-    from l2r_jax.reference import muscle_response
+    from l2r_jax.opensim.reference import muscle_response
 
     times = np.array([1e-5, 1e-4, 1e-3, 1e-2])
     glut = one(p, "glut_max_r")

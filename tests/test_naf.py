@@ -1,4 +1,4 @@
-"""NAF (l2r_jax.naf): Q's quadratic form against numpy, the Bellman loss, the Polyak target, the
+"""NAF (l2r_jax.agents.naf): Q's quadratic form against numpy, the Bellman loss, the Polyak target, the
 whole off-policy loop on a bandit, config errors, and the exported action net's layout."""
 
 import dataclasses
@@ -8,10 +8,10 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from l2r_jax import naf, offpolicy
-from l2r_jax.networks import MLP
+from l2r_jax.agents import naf, offpolicy
+from l2r_jax.agents.networks import MLP
 from l2r_jax.policy import flax_mlp_layers, load_policy, save_policy
-from l2r_jax.replay import Transition
+from l2r_jax.agents.replay import Transition
 
 
 def perturbed(params, seed, scale=0.3):

@@ -4,7 +4,7 @@ import jax
 import numpy as np
 import pytest
 
-from l2r_jax.obstacles import num_obstacles, obstacles_2017, sample_course
+from l2r_jax.envs.obstacles import num_obstacles, obstacles_2017, sample_course
 
 
 def graded_draw(seed, difficulty, max_obstacles):

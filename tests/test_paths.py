@@ -3,10 +3,11 @@
 import numpy as np
 import pytest
 
-from l2r_jax import model as mdl
-from l2r_jax import osim, pathfit, paths
+from l2r_jax.envs import model as mdl
+from l2r_jax.opensim import osim, pathfit
+from l2r_jax.physics import paths
 from l2r_jax.names import LEG_JOINTS, MUSCLE_NAMES
-from l2r_jax.physics import Physics
+from l2r_jax.physics.step import Physics
 
 
 @pytest.fixture(scope="module")
@@ -39,7 +40,7 @@ def test_numpy_geometry_is_opensims_beyond_the_ranges_too(model):
     """Lengths and moment arms as OpenSim computes them (conditional points within +-1e-5 of their
     range, moving points clamped for the length, unclamped for the arm): measured to 1e-10."""
     pytest.importorskip("opensim", reason="OpenSim 4.6 not installed: pip install -e '.[reference]'")
-    from l2r_jax.reference import OsimStatics
+    from l2r_jax.opensim.reference import OsimStatics
 
     statics = OsimStatics()
     for mus in model.muscles[:9]:

@@ -1,11 +1,11 @@
-"""The OpenSim-like physics on MuJoCo's skeleton (l2r_jax.physics): the 2017 reset, the step, its settings."""
+"""The OpenSim-like physics on MuJoCo's skeleton (l2r_jax.physics.step): the 2017 reset, the step, its settings."""
 
 import numpy as np
 import pytest
 
-from l2r_jax import model as mdl
-from l2r_jax import physics
-from l2r_jax.cpu_env import CpuRunEnv
+from l2r_jax.envs import model as mdl
+from l2r_jax.physics import step as physics
+from l2r_jax.envs.cpu_env import CpuRunEnv
 from l2r_jax.names import MUSCLE_NAMES
 
 
@@ -50,7 +50,7 @@ def test_fibers_after_the_first_step_are_opensims(env):
 
 def test_fibers_after_the_first_step_against_the_reference_env(env):
     pytest.importorskip("opensim", reason="OpenSim 4.6 not installed: pip install -e '.[reference]'")
-    from l2r_jax.reference import ReferenceEnv
+    from l2r_jax.opensim.reference import ReferenceEnv
 
     ref = ReferenceEnv()
     ref.reset(obstacles=np.zeros((0, 3)))

@@ -13,7 +13,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from l2r_jax.networks import MLP
+from l2r_jax.agents.networks import MLP
 from l2r_jax.policy import (PolicyFileError, brax_mlp_layers, flax_mlp_layers, load_policy,
                             save_policy)
 
@@ -99,7 +99,7 @@ def test_equals_the_deterministic_action_of_brax_ppo_mapped_to_0_1(tmp_path):
 
 def test_param_dicts_of_other_networks_are_refused():
     brax_style = {"params": {"hidden_0": {"kernel": np.zeros((41, 18)), "bias": np.zeros(18)}}}
-    with pytest.raises(ValueError, match="not an l2r_jax.networks.MLP"):
+    with pytest.raises(ValueError, match="not an l2r_jax.agents.networks.MLP"):
         flax_mlp_layers(brax_style)
     with_layer_norm = {"params": {**brax_style["params"], "LayerNorm_0": {"scale": np.ones(18), "bias": np.zeros(18)}}}
     with pytest.raises(ValueError, match="without layer norm"):

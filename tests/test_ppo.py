@@ -16,7 +16,8 @@ import orbax.checkpoint as ocp
 import pytest
 
 import l2r_jax
-from l2r_jax import ppo, training
+from l2r_jax.agents import ppo
+from l2r_jax.training import checkpoints, config, logs, loop, run_folder
 from l2r_jax.policy import load_policy
 
 from conftest import run_files
@@ -44,7 +45,7 @@ def driver_config(run_dir, **overrides):
     """train.py's path on transformed57 with frame skip 2: the warm-up (8 env steps), then 3
     brax epochs (eval every 120, checkpoints every 80 env steps) of 2 updates; episodes of 20
     control steps = 10 env steps; the alive bonus."""
-    return training.TrainConfig(algo=dataclasses.replace(TINY, normalizer_warmup=2, alive_bonus=BONUS), env=training.EnvSettings(obs="transformed57", frame_skip=2,
+    return config.TrainConfig(algo=dataclasses.replace(TINY, normalizer_warmup=2, alive_bonus=BONUS), env=config.EnvSettings(obs="transformed57", frame_skip=2,
                                                                     max_episode_steps=EPISODE),
                                 num_envs=NUM_ENVS, total_steps=200, checkpoint_every=80, eval_every=120, eval_envs=2,
                                 eval_episode_steps=(EPISODE,), progress=False, run_dir=str(run_dir), **overrides)
@@ -52,7 +53,7 @@ def driver_config(run_dir, **overrides):
 
 def checkpointed_params(run_dir, steps):
     with ocp.CheckpointManager((run_dir / "checkpoints").absolute()) as manager:
-        return training._restore(manager, steps, lambda: {"params": ppo.init_params(TINY, 57), "wall_s": 0.0})["params"]
+        return checkpoints.restore(manager, steps, lambda: {"params": ppo.init_params(TINY, 57), "wall_s": 0.0})["params"]
 
 
 @pytest.fixture(scope="module")
@@ -74,11 +75,11 @@ def runs(tmp_path_factory, compile_cache):
 
     with pytest.MonkeyPatch.context() as mp:
         mp.setattr(ppo, "warmup_params", warmup_spy)
-        training.train(driver_config(run_dir))
-        first = training.read_metrics(run_dir)
+        loop.train(driver_config(run_dir))
+        first = logs.read_metrics(run_dir)
         mp.setattr(ppo, "train_ppo", train_spy)
         # eval_at (not a setting of the run: a resume may add it) at the resume's first epoch end
-        training.train(dataclasses.replace(driver_config(run_dir), resume=str(run_dir), run_dir=None, total_steps=400,
+        loop.train(dataclasses.replace(driver_config(run_dir), resume=str(run_dir), run_dir=None, total_steps=400,
                                            eval_at=(WARMUP + 320,)))
     return run_dir, first, seen, warmups
 
@@ -111,7 +112,7 @@ def test_train_py_path_logs_evaluates_and_checkpoints_like_ddpg(runs):
 
 def test_resume_warm_starts_from_the_last_checkpoint_and_continues_the_log(runs):
     run_dir, first, seen = runs[:3]
-    rows = training.read_metrics(run_dir)
+    rows = logs.read_metrics(run_dir)
     end = WARMUP + 240
     assert rows[:3] == first and [r["env_steps"] for r in rows[3:]] == [end + 80, end + 160]  # no second warm-up
     # eval_every=120 falls due at neither; eval_at adds end + 80, the last epoch evaluates anyway
@@ -130,8 +131,8 @@ def test_resume_refuses_a_time_limit_the_run_has_used_up(runs):
     before = run_files(run_dir)
     cfg = dataclasses.replace(driver_config(run_dir), resume=str(run_dir), run_dir=None, total_steps=800,
                               max_minutes=1e-6)
-    with pytest.raises(training.RunDirError, match="max_minutes=1e-06 counts its whole training time"):
-        training.train(cfg)
+    with pytest.raises(run_folder.RunDirError, match="max_minutes=1e-06 counts its whole training time"):
+        loop.train(cfg)
     assert run_files(run_dir) == before
 
 

@@ -1,7 +1,7 @@
 """``ReferenceEnv``, the 2017 environment on OpenSim 4.6, reproduces the spec's measurements.
 
 Skipped where OpenSim is not installed (`pip install -e ".[reference]"`) or the original model
-is not fetched (`python -m l2r_jax.original`).
+is not fetched (`python -m l2r_jax.opensim.original`).
 """
 
 import sys
@@ -9,9 +9,9 @@ import sys
 import numpy as np
 import pytest
 
-from l2r_jax.obstacles import obstacles_2017
-from l2r_jax import reference
-from l2r_jax.reference import OsimStatics, ReferenceEnv
+from l2r_jax.envs.obstacles import obstacles_2017
+from l2r_jax.opensim import reference
+from l2r_jax.opensim.reference import OsimStatics, ReferenceEnv
 
 # The spec's initial observation, measured in OpenSim 4.6 (m, rad; velocities 0).
 INITIAL_OBS = np.array([

@@ -1,13 +1,15 @@
 """benchmarks/report_table.py: --tabulate's table from run dirs (no training), and its default runs."""
 
-import importlib
 import json
 import sys
 from pathlib import Path
 
 import pytest
 
-from l2r_jax import ddpg, naf, ppo
+import report_table  # benchmarks/report_table.py (benchmarks/ is on pytest's pythonpath)
+
+from l2r_jax.agents import ddpg, naf, ppo
+from l2r_jax.training import cli
 
 ROOT = Path(__file__).resolve().parent.parent
 HEADER = "env_steps,wall_s,perf/env_steps_per_s,eval/distance_m_500,eval/steps_500,eval/distance_m_1000\n"
@@ -21,14 +23,7 @@ def run_dir(path, rows="100,10,5,1.5,80,1.5\n"):
 
 
 @pytest.fixture
-def report_table(monkeypatch):
-    """The ``benchmarks/report_table.py`` module (``benchmarks/`` on the path for this test)."""
-    monkeypatch.syspath_prepend(str(ROOT / "benchmarks"))
-    return importlib.import_module("report_table")
-
-
-@pytest.fixture
-def tabulate(report_table, monkeypatch, capsys):
+def tabulate(monkeypatch, capsys):
     """Run ``report_table.py ARGS`` in this process: (exit status, stdout, stderr)."""
 
     def run(*args):
@@ -69,7 +64,7 @@ def test_bad_arguments_are_refused_before_anything_is_written(tmp_path, tabulate
     assert not (tmp_path / "out").exists()
 
 
-def test_the_default_runs_are_valid_train_commands(report_table):
+def test_the_default_runs_are_valid_train_commands():
     """Each of RUNS (report_table.py without --run) composes into a TrainConfig that train.py accepts."""
-    algos = {type(report_table.train.compose(run.split()).algo) for run in report_table.RUNS}
+    algos = {type(cli.compose(run.split()).algo) for run in report_table.RUNS}
     assert algos == {ddpg.DDPGConfig, naf.NAFConfig, ppo.PPOConfig}

@@ -10,11 +10,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from l2r_jax.cpu_env import CpuRunEnv
-from l2r_jax.obstacles import obstacles_2017
+from l2r_jax.envs.cpu_env import CpuRunEnv
+from l2r_jax.envs.obstacles import obstacles_2017
 from l2r_jax.policy import load_policy, save_policy
 from l2r_jax.run import main, make_env, policy_observation, run_episode, run_episodes
-from l2r_jax.transform import OBS_LAYOUTS, transformed_observation
+from l2r_jax.envs.transform import OBS_LAYOUTS, transformed_observation
 
 ROOT = Path(__file__).resolve().parent.parent
 # subprocess.run forks and execs at once: safe, though JAX (once initialized) warns of any fork.
@@ -122,7 +122,7 @@ def test_episode_e_runs_the_graded_course_of_seed_s_plus_e(policy_files):
     np.testing.assert_allclose(trajectory["raw_obs"][0, 36:41], [left, right, *obstacles[0]], atol=1e-12)
 
 
-TRAINED_PPO = ROOT / "benchmarks/results/cpu_ppo_2026-12-15/J/policy_best.npz"
+TRAINED_PPO = ROOT / "benchmarks/results/2026-12-15_cpu_ppo/J/policy_best.npz"
 
 
 def test_a_trained_ppo_policy_runs_on_the_cpu_runner_as_it_ran_in_training(capsys):
@@ -253,7 +253,7 @@ def mjx_closed_loop():
     import jax
     import jax.numpy as jnp
 
-    from l2r_jax.wrappers import make_env as make_mjx_env
+    from l2r_jax.envs.wrappers import make_env as make_mjx_env
 
     env = make_mjx_env(obs="transformed57", frame_skip=FRAME_SKIP, auto_reset=False, **ROUND2)
 

@@ -14,11 +14,12 @@ import mujoco
 import numpy as np
 import pytest
 
-from l2r_jax import ddpg, normalizer, offpolicy, ppo, replay, system, training
+from l2r_jax.agents import ddpg, normalizer, offpolicy, ppo, replay
+from l2r_jax.training import checkpoints, cli, config, logs, loop, run_folder, system
 from l2r_jax.compat import XLA_CPU_FLAGS
-from l2r_jax.interrupt import StopOnSignal
+from l2r_jax.training.interrupt import StopOnSignal
 from l2r_jax.policy import load_policy, save_policy
-from l2r_jax.wrappers import SurvivalShaping, survival_shaped
+from l2r_jax.envs.wrappers import SurvivalShaping, survival_shaped
 
 from conftest import Bandit, run_files
 
@@ -34,20 +35,10 @@ TINY_ALGO = dict(learning_starts=16, batch_size=16, replay_size=1000, layer_norm
 
 def tiny_config(run_dir, **overrides):
     algo = dataclasses.replace(ddpg.PRESETS["ddpg_report"], **TINY_ALGO)
-    return training.TrainConfig(algo=algo, run_dir=None if run_dir is None else str(run_dir), **{**TINY, **overrides})
+    return config.TrainConfig(algo=algo, run_dir=None if run_dir is None else str(run_dir), **{**TINY, **overrides})
 
 
-def import_train_py():
-    """The repo's train.py (its Hydra composition) as a module."""
-    sys.path.insert(0, str(ROOT))
-    try:
-        import train
-    finally:
-        sys.path.remove(str(ROOT))
-    return train
-
-
-_value = import_train_py()._override_value  # train.py's own: True -> true, (20,) -> [20]
+_value = cli._override_value  # train.py's own: True -> true, (20,) -> [20]
 TINY_CLI = ["algo=ddpg_report", *(f"algo.{k}={_value(v)}" for k, v in TINY_ALGO.items()),
             *(f"{k}={_value(v)}" for k, v in TINY.items())]
 
@@ -203,7 +194,7 @@ def test_the_driver_trains_ddpg_on_the_shaped_env(tmp_path, monkeypatch):
     monkeypatch.setattr(offpolicy, "make_epoch", make_epoch)
     cfg = tiny_config(tmp_path / "run")
     with pytest.raises(RuntimeError, match="stop before compiling"):
-        training.train(dataclasses.replace(cfg, algo=dataclasses.replace(cfg.algo, alive_bonus=0.02)))
+        loop.train(dataclasses.replace(cfg, algo=dataclasses.replace(cfg.algo, alive_bonus=0.02)))
     assert isinstance(seen["env"], SurvivalShaping) and seen["env"].alive_bonus == 0.02
 
 
@@ -237,7 +228,7 @@ def test_config_errors_name_the_field():
     with pytest.raises(ValueError, match="algo.batch_size"):
         dataclasses.replace(ddpg.PRESETS["ddpg"], batch_size=0)
     with pytest.raises(ValueError, match="env.obs must be one of"):
-        training.EnvSettings(obs="raw42")
+        config.EnvSettings(obs="raw42")
 
 
 # -- the driver -----------------------------------------------------------------------------------
@@ -245,14 +236,14 @@ def test_config_errors_name_the_field():
 @pytest.fixture(scope="session")
 def tiny_run(tmp_path_factory, compile_cache):
     run_dir = tmp_path_factory.mktemp("runs") / "tiny"
-    return training.train(tiny_config(run_dir))
+    return loop.train(tiny_config(run_dir))
 
 
 def test_a_run_writes_metrics_checkpoints_policy_and_curve(tiny_run):
     names = {p.name for p in tiny_run.iterdir()}
     assert {"config.json", "metrics.csv", "policy.npz", "policy_best.npz", "learning_curve.png", "checkpoints",
             "tb"} <= names
-    metrics = training.read_metrics(tiny_run)
+    metrics = logs.read_metrics(tiny_run)
     assert [r["env_steps"] for r in metrics] == list(range(40, 401, 40))
     assert {"wall_s", "perf/env_steps_per_s", "train/critic_loss", "train/actor_loss"} <= set(metrics[-1])
     assert [r["env_steps"] for r in metrics if "eval/distance_m_20" in r] == [200, 400]
@@ -278,12 +269,12 @@ def test_exported_policy_runs_in_numpy_like_the_actor(tiny_run):
     policy = load_policy(tiny_run / "policy.npz", obs_layout="transformed57")
     assert policy.algo == "ddpg" and policy.env["difficulty"] == 0 and policy.info["env_steps"] == 400
     cfg = tiny_config(tiny_run)
-    env = training._env(cfg, auto_reset=True)
+    env = loop._env(cfg, auto_reset=True)
     agent = ddpg.DDPG(cfg.algo, env.observation_size, env.action_size)
     with ocp.CheckpointManager((tiny_run / "checkpoints").absolute()) as manager:
         template = jax.eval_shape(lambda: {"state": offpolicy.init(cfg.algo, env, agent, cfg.num_envs,
                                                                    jax.random.PRNGKey(0)), "wall_s": jnp.zeros(())})
-        restored = training._unpack(manager.restore(400, args=ocp.args.StandardRestore(training._pack(template))),
+        restored = checkpoints.unpack(manager.restore(400, args=ocp.args.StandardRestore(checkpoints.pack(template))),
                                     template)
     obs = np.random.default_rng(0).normal(size=(6, 57)).astype(np.float32)
     expected = agent.policy(agent.policy_params(restored["state"].agent), jnp.asarray(obs))
@@ -291,7 +282,7 @@ def test_exported_policy_runs_in_numpy_like_the_actor(tiny_run):
 
 
 def test_policy_best_is_the_policy_of_the_best_evaluation(tiny_run):
-    evals = [r for r in training.read_metrics(tiny_run) if "eval/distance_m_20" in r]
+    evals = [r for r in logs.read_metrics(tiny_run) if "eval/distance_m_20" in r]
     best = max(evals, key=lambda r: r["eval/distance_m_20"])  # the first of equals: only a better one replaces it
     policy = load_policy(tiny_run / "policy_best.npz", obs_layout="transformed57")
     assert policy.info["env_steps"] == best["env_steps"] and policy.info["selected_by"] == "eval/distance_m_20"
@@ -308,10 +299,10 @@ def test_the_best_policy_is_replaced_only_by_a_better_evaluation_also_after_a_re
                     activation="relu", output="sigmoid", env={}, info=info)
 
     def epochs(resume_step):
-        manager, _ = training._checkpoints(cfg, tmp_path)
-        log = training.RunLog(tmp_path, ["perf/env_steps_per_s", "eval/distance_m_20"], resume_step)
-        return training._Epochs(cfg, log, manager, evaluate=lambda d: {"eval/distance_m_20": d}, steps=resume_step or 0,
-                                total=100, wall0=0.0, best_path=tmp_path / training.BEST_POLICY)
+        manager, _ = checkpoints.open_manager(cfg, tmp_path)
+        log = logs.RunLog(tmp_path, ["perf/env_steps_per_s", "eval/distance_m_20"], resume_step)
+        return loop._Epochs(cfg, log, manager, evaluate=lambda d: {"eval/distance_m_20": d}, steps=resume_step or 0,
+                                total=100, wall0=0.0, best_path=tmp_path / loop.BEST_POLICY)
 
     for resume_step, distances in ((None, {10: 1.0, 20: 3.0, 30: 2.0}), (30, {40: 3.0, 50: 3.5})):
         run = epochs(resume_step)
@@ -321,48 +312,48 @@ def test_the_best_policy_is_replaced_only_by_a_better_evaluation_also_after_a_re
         finally:
             run.close()
     assert written == [10, 20, 50]
-    assert load_policy(tmp_path / training.BEST_POLICY).info == {"env_steps": 50, "selected_by": "eval/distance_m_20",
+    assert load_policy(tmp_path / loop.BEST_POLICY).info == {"env_steps": 50, "selected_by": "eval/distance_m_20",
                                                                 "eval/distance_m_20": 3.5}
 
 
 def test_a_non_finite_loss_stops_the_run_before_its_checkpoint(tmp_path):
     cfg = tiny_config(tmp_path, checkpoint_every=10, eval_every=10 ** 6)
-    manager, _ = training._checkpoints(cfg, tmp_path)
-    log = training.RunLog(tmp_path, ["perf/env_steps_per_s", "train/critic_loss"], None)
-    epochs = training._Epochs(cfg, log, manager, evaluate=None, steps=0, total=100, wall0=0.0)
+    manager, _ = checkpoints.open_manager(cfg, tmp_path)
+    log = logs.RunLog(tmp_path, ["perf/env_steps_per_s", "train/critic_loss"], None)
+    epochs = loop._Epochs(cfg, log, manager, evaluate=None, steps=0, total=100, wall0=0.0)
     try:
         assert not epochs.after(10, {"perf/env_steps_per_s": 1.0, "train/critic_loss": 0.5}, None,
                                 lambda: {"x": jnp.ones(2)})
-        with pytest.raises(training.TrainingDiverged, match="at 20 env steps: train/critic_loss not finite.*at 10"):
+        with pytest.raises(loop.TrainingDiverged, match="at 20 env steps: train/critic_loss not finite.*at 10"):
             epochs.after(20, {"perf/env_steps_per_s": 1.0, "train/critic_loss": float("nan")}, None,
                          lambda: {"x": jnp.ones(2)})
         assert manager.all_steps() == [10]
     finally:
         epochs.close()
-    assert [r["env_steps"] for r in training.read_metrics(tmp_path)] == [10, 20]
+    assert [r["env_steps"] for r in logs.read_metrics(tmp_path)] == [10, 20]
 
 
 def test_a_run_out_of_time_ends_after_that_epoch_with_an_evaluation_and_a_checkpoint(tmp_path):
     cfg = tiny_config(tmp_path, max_minutes=0.0)
-    manager, _ = training._checkpoints(cfg, tmp_path)
-    log = training.RunLog(tmp_path, ["perf/env_steps_per_s", "eval/x"], None)
-    epochs = training._Epochs(cfg, log, manager, evaluate=lambda params: {"eval/x": params},
+    manager, _ = checkpoints.open_manager(cfg, tmp_path)
+    log = logs.RunLog(tmp_path, ["perf/env_steps_per_s", "eval/x"], None)
+    epochs = loop._Epochs(cfg, log, manager, evaluate=lambda params: {"eval/x": params},
                               steps=0, total=400, wall0=0.0)
     try:
         assert epochs.after(40, {"perf/env_steps_per_s": 1.0}, 2.5, lambda: {"x": jnp.ones(2)})  # over
         assert manager.all_steps() == [40]
     finally:
         epochs.close()
-    assert training.read_metrics(tmp_path) == [{"env_steps": 40, "wall_s": pytest.approx(0, abs=1),
+    assert logs.read_metrics(tmp_path) == [{"env_steps": 40, "wall_s": pytest.approx(0, abs=1),
                                                 "perf/env_steps_per_s": 1.0, "eval/x": 2.5}]
 
 
 def test_a_stop_asked_for_by_a_signal_ends_the_run_after_that_epoch_with_an_evaluation_and_a_checkpoint(tmp_path):
     cfg = tiny_config(tmp_path)
-    manager, _ = training._checkpoints(cfg, tmp_path)
-    log = training.RunLog(tmp_path, ["perf/env_steps_per_s", "eval/x"], None)
+    manager, _ = checkpoints.open_manager(cfg, tmp_path)
+    log = logs.RunLog(tmp_path, ["perf/env_steps_per_s", "eval/x"], None)
     stop = StopOnSignal(enabled=False)
-    epochs = training._Epochs(cfg, log, manager, evaluate=lambda params: {"eval/x": params},
+    epochs = loop._Epochs(cfg, log, manager, evaluate=lambda params: {"eval/x": params},
                               steps=0, total=400, wall0=0.0, stop=stop)
     try:
         assert not epochs.after(40, {"perf/env_steps_per_s": 1.0}, 2.5, lambda: {"x": jnp.ones(2)})
@@ -371,22 +362,22 @@ def test_a_stop_asked_for_by_a_signal_ends_the_run_after_that_epoch_with_an_eval
         assert manager.all_steps() == [40, 80]
     finally:
         epochs.close()
-    assert [r.get("eval/x") for r in training.read_metrics(tmp_path)] == [None, 3.5]
+    assert [r.get("eval/x") for r in logs.read_metrics(tmp_path)] == [None, 3.5]
 
 
 def test_a_run_also_evaluates_where_it_first_reaches_each_eval_at_step(tmp_path):
     """``eval_at`` adds evaluations to ``eval_every``'s: at the first epoch that reaches each step."""
     cfg = tiny_config(tmp_path, eval_every=50, eval_at=(25, 30, 72), checkpoint_every=10 ** 6)
-    manager, _ = training._checkpoints(cfg, tmp_path)
-    log = training.RunLog(tmp_path, ["perf/env_steps_per_s", "eval/x"], None)
-    epochs = training._Epochs(cfg, log, manager, evaluate=lambda params: {"eval/x": params},
+    manager, _ = checkpoints.open_manager(cfg, tmp_path)
+    log = logs.RunLog(tmp_path, ["perf/env_steps_per_s", "eval/x"], None)
+    epochs = loop._Epochs(cfg, log, manager, evaluate=lambda params: {"eval/x": params},
                               steps=0, total=100, wall0=0.0)
     try:
         for steps in range(10, 101, 10):
             epochs.after(steps, {"perf/env_steps_per_s": 1.0}, float(steps), lambda: {"x": jnp.ones(2)})
     finally:
         epochs.close()
-    assert [r["env_steps"] for r in training.read_metrics(tmp_path) if "eval/x" in r] == [30, 50, 80, 100]
+    assert [r["env_steps"] for r in logs.read_metrics(tmp_path) if "eval/x" in r] == [30, 50, 80, 100]
 
 
 @pytest.mark.parametrize("start, eval_at, expected", [
@@ -398,7 +389,7 @@ def test_a_run_also_evaluates_where_it_first_reaches_each_eval_at_step(tmp_path)
 ])
 def test_ppo_epochs_are_no_longer_than_the_gaps_to_the_eval_at_steps_ahead(start, eval_at, expected):
     cfg = tiny_config(None, total_steps=400, checkpoint_every=400, eval_every=200, eval_at=eval_at)
-    assert training._epoch_steps(cfg, start) == expected
+    assert loop._epoch_steps(cfg, start) == expected
 
 
 @pytest.mark.parametrize("num_envs, batch_size, num_minibatches, epochs, planned", [
@@ -410,29 +401,29 @@ def test_ppo_epochs_reach_each_budget_without_running_whole_epochs_past_the_tota
                                                                                   num_minibatches, epochs, planned):
     """8M env steps evaluated at the report's budgets (eval_at; epochs of at most 0.5M)."""
     algo = dataclasses.replace(ppo.PRESETS["ppo"], batch_size=batch_size, num_minibatches=num_minibatches)
-    cfg = training.TrainConfig(algo=algo, num_envs=num_envs, total_steps=8_000_000, eval_every=8_000_000,
+    cfg = config.TrainConfig(algo=algo, num_envs=num_envs, total_steps=8_000_000, eval_every=8_000_000,
                                checkpoint_every=8_000_000, eval_at=(500_000, 1_000_000, 2_000_000, 4_000_000))
     warmup = algo.warmup_steps(num_envs)
-    assert training._ppo_epochs(cfg, 0, cfg.total_steps, warmup) == epochs
+    assert loop._ppo_epochs(cfg, 0, cfg.total_steps, warmup) == epochs
     assert algo.planned_steps(cfg.total_steps, epochs, warmup) == planned
 
 
 def test_an_existing_run_dir_is_never_overwritten(tiny_run):
-    with pytest.raises(training.RunDirError, match="resume="):
-        training.train(tiny_config(tiny_run))
+    with pytest.raises(run_folder.RunDirError, match="resume="):
+        loop.train(tiny_config(tiny_run))
 
 
 def test_resume_refuses_changed_settings_and_names_both_values(tiny_run):
-    cfg = tiny_config(None, resume=str(tiny_run), num_envs=4, env=training.EnvSettings(obs="raw41"))
-    with pytest.raises(training.RunDirError, match=r"env, num_envs differ .*env.obs: 'transformed57' in the run, "
+    cfg = tiny_config(None, resume=str(tiny_run), num_envs=4, env=config.EnvSettings(obs="raw41"))
+    with pytest.raises(run_folder.RunDirError, match=r"env, num_envs differ .*env.obs: 'transformed57' in the run, "
                                                    r"'raw41' given; num_envs: 8 in the run, 4 given"):
-        training.train(cfg)
+        loop.train(cfg)
 
 
 def test_evaluation_noise_is_a_setting_of_the_run_that_a_resume_keeps(tiny_run):
-    assert training.saved_config(tiny_run)["eval_action_noise"] == 0.0
-    with pytest.raises(training.RunDirError, match=r"eval_action_noise: 0.0 in the run, 0.01 given"):
-        training.train(tiny_config(None, resume=str(tiny_run), eval_action_noise=0.01))
+    assert config.saved_config(tiny_run)["eval_action_noise"] == 0.0
+    with pytest.raises(run_folder.RunDirError, match=r"eval_action_noise: 0.0 in the run, 0.01 given"):
+        loop.train(tiny_config(None, resume=str(tiny_run), eval_action_noise=0.01))
 
 
 @pytest.mark.parametrize("preset, setting, value, message", [
@@ -446,7 +437,7 @@ def test_evaluation_noise_is_a_setting_of_the_run_that_a_resume_keeps(tiny_run):
 ])
 def test_algorithm_settings_refuse_non_finite_and_out_of_range_values_naming_them(preset, setting, value, message):
     with pytest.raises(ValueError, match=message):
-        dataclasses.replace(import_train_py().PRESETS[preset], **{setting: value})
+        dataclasses.replace(cli.PRESETS[preset], **{setting: value})
 
 
 @pytest.mark.parametrize("setting, value, message", [
@@ -466,7 +457,7 @@ def test_the_run_s_evaluation_adds_its_evaluation_noise():
     """``eval_action_noise`` reaches the episodes: on the bandit (one-step episodes, progress
     -sum((a - 0.7)^2)) a constant policy's evaluation falls by about 2 * sd^2 with noise."""
     half = lambda params, obs: jnp.full(obs.shape[:-1] + (2,), 0.5)
-    metrics = {sd: training._make_evaluate(tiny_config(None, eval_envs=1024, eval_episode_steps=(1,),
+    metrics = {sd: loop._make_evaluate(tiny_config(None, eval_envs=1024, eval_episode_steps=(1,),
                                                        eval_action_noise=sd), Bandit(auto_reset=False), half)(None)
                for sd in (0.0, 0.1)}
     assert float(metrics[0.0]["eval/distance_m_1"]) == pytest.approx(-0.08, rel=1e-5)
@@ -478,33 +469,31 @@ def test_resume_refuses_a_time_limit_the_run_has_used_up(tiny_run):
     left would stop after one epoch, so it is refused, and nothing in the run changes."""
     before = run_files(tiny_run)
     cfg = tiny_config(None, resume=str(tiny_run), total_steps=800, max_minutes=1e-6)
-    with pytest.raises(training.RunDirError, match=r"has trained \d+\.\d minutes, and max_minutes=1e-06 counts its "
+    with pytest.raises(run_folder.RunDirError, match=r"has trained \d+\.\d minutes, and max_minutes=1e-06 counts its "
                                                    r"whole training time, resumes included; pass a larger"):
-        training.train(cfg)
+        loop.train(cfg)
     assert run_files(tiny_run) == before
 
 
 def test_resume_on_the_command_line_continues_with_the_run_s_own_settings(tmp_path):
-    train = import_train_py()
-    started = train.compose(["algo=naf", "algo.tau=0.01", "algo.l_hidden=[8,8]", "num_envs=8", "env.obs=raw41",
+    started = cli.compose(["algo=naf", "algo.tau=0.01", "algo.l_hidden=[8,8]", "num_envs=8", "env.obs=raw41",
                              "env.difficulty=2", "eval_episode_steps=[500,1000]", "max_minutes=7.5",
                              f"run_dir={tmp_path}"])
-    training._prepare_run_dir(started, "naf")  # writes config.json
+    run_folder._prepare_run_dir(started, "naf")  # writes config.json
     (tmp_path / "checkpoints").mkdir()
 
-    resumed = train.compose([f"resume={tmp_path}", "total_steps=50000"])
+    resumed = cli.compose([f"resume={tmp_path}", "total_steps=50000"])
     assert resumed == dataclasses.replace(started, run_dir=None, resume=str(tmp_path), total_steps=50000)
-    assert training._prepare_run_dir(resumed, "naf") == tmp_path
+    assert run_folder._prepare_run_dir(resumed, "naf") == tmp_path
     for changed, name in (("num_envs=16", "num_envs"), ("algo=naf_report", "algo"), ("algo.tau=0.5", "algo")):
-        with pytest.raises(training.RunDirError, match=f"{name} differ"):
-            training._prepare_run_dir(train.compose([f"resume={tmp_path}", changed]), "naf")
+        with pytest.raises(run_folder.RunDirError, match=f"{name} differ"):
+            run_folder._prepare_run_dir(cli.compose([f"resume={tmp_path}", changed]), "naf")
 
 
 def test_deleting_resume_on_the_command_line_takes_no_run_settings(tmp_path):
     (tmp_path / "config.json").write_text(json.dumps({"num_envs": 8}))
-    train = import_train_py()
-    assert train.with_run_settings([f"~resume={tmp_path}", "seed=1"]) == [f"~resume={tmp_path}", "seed=1"]
-    assert train.with_run_settings([f"+resume={tmp_path}"]) == [  # with saved_config's defaults of older runs
+    assert cli.with_run_settings([f"~resume={tmp_path}", "seed=1"]) == [f"~resume={tmp_path}", "seed=1"]
+    assert cli.with_run_settings([f"+resume={tmp_path}"]) == [  # with saved_config's defaults of older runs
         "network_precision='default'", "eval_action_noise=0.0", "num_envs=8", "env.physics_precision='default'",
         "env.physics='mujoco'", f"+resume={tmp_path}"]
 
@@ -512,12 +501,12 @@ def test_deleting_resume_on_the_command_line_takes_no_run_settings(tmp_path):
 def test_resume_refuses_a_run_whose_algorithm_settings_match_no_algorithm(tmp_path):
     (tmp_path / "config.json").write_text(json.dumps({"algo": {"gamma": 0.99, "foo": 1}}))
     with pytest.raises(ValueError, match="match no algorithm"):
-        import_train_py().with_run_settings([f"resume={tmp_path}"])
+        cli.with_run_settings([f"resume={tmp_path}"])
 
 
 def old_run(run_dir):
     """The run folder of a run from before the precision settings: JAX's default precision."""
-    saved = training._jsonable(tiny_config(run_dir))
+    saved = config.jsonable(tiny_config(run_dir))
     del saved["network_precision"], saved["env"]["physics_precision"]
     (run_dir / "config.json").write_text(json.dumps(saved))
     (run_dir / "checkpoints").mkdir()
@@ -527,37 +516,37 @@ def old_run(run_dir):
 def test_runs_from_before_the_precision_settings_resume_with_jax_s_default_precision(tmp_path):
     run = str(old_run(tmp_path))
     old = tiny_config(None, resume=run, network_precision="default",
-                      env=training.EnvSettings(physics_precision="default"))
-    assert training._prepare_run_dir(old, "ddpg") == tmp_path
-    with pytest.raises(training.RunDirError, match="env, network_precision differ .*"
+                      env=config.EnvSettings(physics_precision="default"))
+    assert run_folder._prepare_run_dir(old, "ddpg") == tmp_path
+    with pytest.raises(run_folder.RunDirError, match="env, network_precision differ .*"
                                                    "env.physics_precision: 'default' in the run, 'float32' given"):
-        training._prepare_run_dir(tiny_config(None, resume=run), "ddpg")
+        run_folder._prepare_run_dir(tiny_config(None, resume=run), "ddpg")
 
 
 def test_runs_from_before_the_precision_settings_resume_on_the_command_line_as_they_ran(tmp_path):
-    resumed = import_train_py().compose([f"resume={old_run(tmp_path)}"])
+    resumed = cli.compose([f"resume={old_run(tmp_path)}"])
     assert (resumed.network_precision, resumed.env.physics_precision) == ("default", "default")
-    assert training._prepare_run_dir(resumed, "ddpg") == tmp_path
+    assert run_folder._prepare_run_dir(resumed, "ddpg") == tmp_path
 
 
 def test_ddpg_runs_from_before_the_survival_and_noise_spread_settings_resume_as_they_ran(tmp_path):
-    saved = training._jsonable(tiny_config(tmp_path))
-    for name in training.OFFPOLICY_ADDED:
+    saved = config.jsonable(tiny_config(tmp_path))
+    for name in config.OFFPOLICY_ADDED:
         del saved["algo"][name]
     (tmp_path / "config.json").write_text(json.dumps(saved))
     (tmp_path / "checkpoints").mkdir()
-    resumed = import_train_py().compose([f"resume={tmp_path}"])
+    resumed = cli.compose([f"resume={tmp_path}"])
     assert (resumed.algo.alive_bonus, resumed.algo.fall_penalty, resumed.algo.ou_sigma_spread) == (0.0, 0.0, False)
-    assert training._prepare_run_dir(resumed, "ddpg") == tmp_path
+    assert run_folder._prepare_run_dir(resumed, "ddpg") == tmp_path
 
 
 @pytest.mark.parametrize("precision, jax_setting", [("float32", "float32"), ("default", None)])
 def test_the_networks_are_traced_at_network_precision(tmp_path, monkeypatch, precision, jax_setting):
     seen = []
-    monkeypatch.setattr(training, "_train_offpolicy",
+    monkeypatch.setattr(loop, "_train_offpolicy",
                         lambda cfg, run_dir, stop: seen.append(jax.config.jax_default_matmul_precision) or 0)
-    monkeypatch.setattr(training, "plot_learning_curve", lambda run_dir: None)
-    training.train(tiny_config(tmp_path, network_precision=precision))
+    monkeypatch.setattr(logs, "plot_learning_curve", lambda run_dir: None)
+    loop.train(tiny_config(tmp_path, network_precision=precision))
     assert seen == [jax_setting]
     with pytest.raises(ValueError, match="network_precision must be one of"):
         tiny_config(tmp_path, network_precision="tf32")
@@ -584,7 +573,7 @@ def test_resume_after_a_kill_gives_the_same_run(tiny_run, tmp_path, cache_env):
     killed, resumed = system_records(run_dir)  # a line per start, at the env step it starts from
     assert killed["env_steps"] == 0 and resumed["env_steps"] >= 80 and resumed["env_steps"] % 40 == 0
     strip = lambda rows: [{k: v for k, v in r.items() if k not in ("wall_s", "perf/env_steps_per_s")} for r in rows]
-    assert strip(training.read_metrics(run_dir)) == strip(training.read_metrics(tiny_run))
+    assert strip(logs.read_metrics(run_dir)) == strip(logs.read_metrics(tiny_run))
     for name in ("policy.npz", "policy_best.npz"):
         a, b = np.load(run_dir / name), np.load(tiny_run / name)
         for key in a.files:
@@ -607,7 +596,7 @@ def test_sigterm_stops_train_py_after_a_checkpoint_and_the_policy_files(tmp_path
     err = proc.communicate(timeout=600)[1]
     assert proc.returncode == 128 + signal.SIGTERM, err[-2000:]
     assert f"resume={run_dir} continues it" in err
-    last = training.read_metrics(run_dir)[-1]
+    last = logs.read_metrics(run_dir)[-1]
     steps = int(last["env_steps"])
     assert 80 < steps < 400000 and "eval/distance_m_20" in last
     assert max(int(p.name) for p in (run_dir / "checkpoints").iterdir()) == steps
@@ -619,7 +608,7 @@ def test_sigterm_stops_train_py_after_a_checkpoint_and_the_policy_files(tmp_path
 
 def test_the_tiny_run_s_command_line_composes_to_its_config():
     as_json = lambda cfg: json.loads(json.dumps(dataclasses.asdict(cfg)))  # tuples and lists alike
-    assert as_json(import_train_py().compose(TINY_CLI)) == as_json(tiny_config(None))
+    assert as_json(cli.compose(TINY_CLI)) == as_json(tiny_config(None))
 
 
 @pytest.mark.parametrize("args, message", [
@@ -644,10 +633,9 @@ def test_train_py_refuses_bad_input_naming_it(args, message):
 def test_train_py_composes_each_preset_into_its_config(preset, kind):
     from hydra import compose, initialize
 
-    train = import_train_py()
     with initialize(version_base=None, config_path=None):
-        cfg = train.to_train_config(compose("train", overrides=[f"algo={preset}", "algo.batch_size=64",
+        cfg = cli.to_train_config(compose("train", overrides=[f"algo={preset}", "algo.batch_size=64",
                                                                 "env.difficulty=2"]))
     assert type(cfg.algo).__name__ == (kind if isinstance(kind, str) else kind.__name__)
     assert cfg.algo.batch_size == 64 and cfg.env.difficulty == 2
-    assert cfg.algo.gamma == train.PRESETS[preset].gamma
+    assert cfg.algo.gamma == cli.PRESETS[preset].gamma

@@ -7,13 +7,13 @@ import numpy as np
 import pytest
 from brax.envs.base import Env, State
 
-from l2r_jax import model as mdl
-from l2r_jax.env import RunEnv
-from l2r_jax.model import LEG_JOINTS, OBSERVED_BODIES
-from l2r_jax.task import NO_OBSTACLE, observation, strength_scale
-from l2r_jax.transform import (MIRROR_ACTION, MIRROR_PERMUTATIONS, OBS_LAYOUTS, RAW41_NAMES, TRANSFORMED57_NAMES,
+from l2r_jax.envs import model as mdl
+from l2r_jax.envs.mjx_env import RunEnv
+from l2r_jax.envs.model import LEG_JOINTS, OBSERVED_BODIES
+from l2r_jax.envs.task import NO_OBSTACLE, observation, strength_scale
+from l2r_jax.envs.transform import (MIRROR_ACTION, MIRROR_PERMUTATIONS, OBS_LAYOUTS, RAW41_NAMES, TRANSFORMED57_NAMES,
                                TRANSFORMED57_SLICES, mirror_action, mirror_observation, transformed_observation)
-from l2r_jax.wrappers import FrameSkip, SurvivalShaping, TransformedObservation, make_env, survival_shaped
+from l2r_jax.envs.wrappers import FrameSkip, SurvivalShaping, TransformedObservation, make_env, survival_shaped
 
 from conftest import NUM_ENVS, Compiled
 

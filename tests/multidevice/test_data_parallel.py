@@ -15,8 +15,9 @@ import optax
 import pytest
 from jax.sharding import PartitionSpec as P
 
-from l2r_jax import ddpg, naf, offpolicy, parallel, ppo, training
-from l2r_jax.replay import Transition
+from l2r_jax.agents import ddpg, naf, offpolicy, parallel, ppo
+from l2r_jax.training import config, logs, loop, run_folder
+from l2r_jax.agents.replay import Transition
 
 N = 4
 
@@ -123,14 +124,14 @@ def bandit_driver(monkeypatch):
     """The driver on bandits with RunEnv's 41 observations and 18 actions (no MJX to compile)."""
     from conftest import Bandit
 
-    monkeypatch.setattr(training, "_env", lambda cfg, auto_reset: Bandit(41, 18, auto_reset))
+    monkeypatch.setattr(loop, "_env", lambda cfg, auto_reset: Bandit(41, 18, auto_reset))
 
 
 def driver_config(**changes):
     """DDPG on bandits with RunEnv's sizes: 8 envs, epochs of 5 steps (40 env steps), 3 epochs."""
     algo = dataclasses.replace(ddpg.PRESETS["ddpg_report"], learning_starts=16, batch_size=16, replay_size=1000,
                                normalize_obs=True)
-    return training.TrainConfig(**{**dict(algo=algo, env=training.EnvSettings(obs="raw41"), num_envs=8,
+    return config.TrainConfig(**{**dict(algo=algo, env=config.EnvSettings(obs="raw41"), num_envs=8,
                                           steps_per_epoch=5, total_steps=120, checkpoint_every=40, eval_every=80,
                                           eval_envs=2, eval_episode_steps=(1,), progress=False), **changes})
 
@@ -152,26 +153,27 @@ def assert_same_policy(a, b):
 @pytest.fixture
 def whole_run(tmp_path, bandit_driver):
     """The uninterrupted 2-device run."""
-    return training.train(driver_config(run_dir=str(tmp_path / "whole"), num_devices=2))
+    return loop.train(driver_config(run_dir=str(tmp_path / "whole"), num_devices=2))
 
 
 def test_training_driver_on_two_devices_resumes_exactly_and_exports(tmp_path, bandit_driver, whole_run):
-    part = training.train(driver_config(run_dir=str(tmp_path / "part"), num_devices=2, total_steps=40))
-    training.train(driver_config(resume=str(part), num_devices=2))
-    rows = training.read_metrics(whole_run)
+    part = loop.train(driver_config(run_dir=str(tmp_path / "part"), num_devices=2, total_steps=40))
+    loop.train(driver_config(resume=str(part), num_devices=2))
+    rows = logs.read_metrics(whole_run)
     assert [r["env_steps"] for r in rows] == [40, 80, 120] and rows[-1]["train/episodes"] == 40  # all 8 envs
-    assert without(training.read_metrics(part), eval_too=True) == without(rows, eval_too=True)  # part: eval at 40
-    assert without(training.read_metrics(part))[-1] == without(rows)[-1]
+    assert without(logs.read_metrics(part), eval_too=True) == without(rows, eval_too=True)  # part: eval at 40
+    assert without(logs.read_metrics(part))[-1] == without(rows)[-1]
     assert_same_policy(part, whole_run)
-    with pytest.raises(training.RunDirError, match="devices"):
-        training.train(driver_config(resume=str(part), num_devices=1, total_steps=160))
+    with pytest.raises(run_folder.RunDirError, match="devices"):
+        loop.train(driver_config(resume=str(part), num_devices=1, total_steps=160))
 
 
 def test_two_processes_of_two_devices_train_as_one_of_four(tmp_path, bandit_driver):
     """jax.distributed on localhost (gloo): the same run as one process with 4 devices, resumed too."""
-    one = training.train(driver_config(run_dir=str(tmp_path / "one"), num_devices=4))
+    one = loop.train(driver_config(run_dir=str(tmp_path / "one"), num_devices=4))
     run_dir, script = tmp_path / "two", Path(__file__).parent / "multihost_train.py"
-    env = {**os.environ, "XLA_FLAGS": "--xla_force_host_platform_device_count=2"}
+    env = {**os.environ, "XLA_FLAGS": "--xla_force_host_platform_device_count=2",
+           "PYTHONPATH": str(Path(__file__).resolve().parent.parent)}  # tests/: conftest's Bandit
     for total, resume in ((80, []), (120, ["resume"])):
         port = str(20000 + os.getpid() % 10000 + total)
         procs = [subprocess.Popen([sys.executable, str(script), str(i), port, str(run_dir), str(total), *resume],
@@ -179,7 +181,7 @@ def test_two_processes_of_two_devices_train_as_one_of_four(tmp_path, bandit_driv
         outs = [p.communicate(timeout=600)[0] for p in procs]
         assert all(p.returncode == 0 for p in procs), "\n".join(o[-3000:] for o in outs)
     assert json.loads((run_dir / "config.json").read_text())["devices"] == 4
-    a, b = without(training.read_metrics(run_dir), eval_too=True), without(training.read_metrics(one), eval_too=True)
+    a, b = without(logs.read_metrics(run_dir), eval_too=True), without(logs.read_metrics(one), eval_too=True)
     assert [r["env_steps"] for r in a] == [40, 80, 120]
     for ra, rb in zip(a, b):  # gloo's reductions may order sums differently: float32 rounding
         assert ra.keys() == rb.keys() and all(np.isclose(ra[k], rb[k], rtol=1e-4, atol=1e-6) for k in ra), (ra, rb)
@@ -188,12 +190,12 @@ def test_two_processes_of_two_devices_train_as_one_of_four(tmp_path, bandit_driv
 def test_brax_ppo_pmaps_over_the_devices(bandit_driver, tmp_path):
     tiny = dataclasses.replace(ppo.PRESETS["ppo_report"], unroll_length=5, batch_size=4, num_minibatches=2,
                                num_updates_per_batch=1)
-    run = training.train(training.TrainConfig(algo=tiny, env=training.EnvSettings(obs="raw41"), num_envs=4,
+    run = loop.train(config.TrainConfig(algo=tiny, env=config.EnvSettings(obs="raw41"), num_envs=4,
                                               total_steps=80, eval_envs=2, eval_episode_steps=(1,), progress=False,
                                               num_devices=2, run_dir=str(tmp_path / "ppo")))
-    rows = training.read_metrics(run)
+    rows = logs.read_metrics(run)
     assert rows[-1]["env_steps"] == 80 and np.isfinite(rows[-1]["train/policy_loss"])
     assert json.loads((run / "config.json").read_text())["devices"] == 2
     with pytest.raises(ValueError, match="multiples of the 4 devices"):
-        ppo.train_ppo(training._env(None, True), None, dataclasses.replace(tiny, batch_size=2, num_minibatches=4),
+        ppo.train_ppo(loop._env(None, True), None, dataclasses.replace(tiny, batch_size=2, num_minibatches=4),
                       num_envs=2, total_steps=40)

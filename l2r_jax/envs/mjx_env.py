@@ -1,0 +1,262 @@
+"""The graded 2017 Learning-to-Run ``RunEnv``, batched in MJX.
+
+``RunEnv`` implements Brax's ``Env``: ``reset(key)`` and ``step(state, action)`` are pure,
+jit- and vmap-able, over an immutable ``brax.envs.base.State``:
+
+- ``obs``: the 41-value observation (see ``observation``), float32;
+- ``reward``: change of pelvis x over the step (m) - 1e-7 sqrt(sum of squared ligament torques);
+- ``done``: pelvis y < 0.65 m, or ``max_episode_steps`` steps, or a non-finite simulation;
+- ``info``: ``course`` (this episode's obstacles and strengths), ``steps`` (in this episode),
+  ``key`` (for the next auto-reset), ``terminal_obs`` (the observation at the end of this step,
+  before any auto-reset), ``truncation`` (1 when the step limit, not a fall, ended it),
+  ``nonfinite_actions`` (how many action entries were NaN/inf and replaced by 0),
+  ``nonfinite_sim`` (1 when the physics went non-finite and the episode was ended);
+- ``metrics``: ``reward/progress`` (m), ``reward/ligaments``, ``pelvis_x`` (m).
+
+With ``auto_reset`` (the default) an env whose episode ended starts a new one inside ``step``:
+the returned ``obs`` and ``pipeline_state`` are the new episode's, ``reward`` and ``done`` the
+finished step's. Auto-reset draws the new course from ``info["key"]``; to evaluate on given
+courses (``reset(key, obstacles, strength)``, e.g. the graded seeds) use ``auto_reset=False``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+from brax.envs.base import Env, State
+from flax import struct
+from mujoco import mjx
+
+from l2r_jax.envs import model as mdl
+from l2r_jax.physics import step as opensim_physics
+from l2r_jax.names import MUSCLE_NAMES
+from l2r_jax.envs.obstacles import num_obstacles, sample_course
+from l2r_jax.envs.task import (CONTROL_DT, FALL_HEIGHT, MATMUL_PRECISIONS, OBS_SIZE, OBSTACLE_RADIUS_2017, EnvConfig,
+                          collision_radii, fill_slots, observation, reward, strength_scale, substeps)
+
+
+@struct.dataclass
+class Course:
+    """One episode's obstacles and strengths."""
+
+    obstacles: jax.Array  # (n, 3) x, y_centre, observed radius (m), sorted by x
+    active: jax.Array  # (n,) bool; inactive slots are parked at (0, -0.1)
+    strength: jax.Array  # (2,) left, right multipliers of max isometric force
+
+
+class RunEnv(Env):
+    """``RunEnv(difficulty=0, max_obstacles=3, quirks_2017=True, ...)``; see ``EnvConfig``."""
+
+    def __init__(self, config: EnvConfig | None = None, **overrides):
+        config = dataclasses.replace(config or EnvConfig(), **overrides)
+        self.config = config
+        self.n_slots = num_obstacles(config.difficulty, config.max_obstacles)
+        m = mdl.build(self.n_slots, config.model_path, config.solver_iterations, config.ls_iterations,
+                      config.physics, config.timestep)
+        self.mj_model = m
+        self.layout = mdl.layout(m)
+        self.n_substeps = substeps(m.opt.timestep)
+        self.mjx_model = mjx.put_model(m)
+        self.physics = opensim_physics.Physics.from_model(m) if config.physics == "opensim" else None
+        d = mujoco.MjData(m)
+        mujoco.mj_resetDataKeyframe(m, d, 0)
+        if self.physics is not None:
+            d.userdata[:] = self.physics.initial_userdata(np.zeros(len(MUSCLE_NAMES)))  # impulse: _reset adds it
+        mujoco.mj_forward(m, d)
+        self._data0 = mjx.put_data(m, d)
+        self._lig_params = jnp.asarray(self.layout.ligament_params)
+
+    @property
+    def observation_size(self) -> int:
+        return OBS_SIZE
+
+    @property
+    def action_size(self) -> int:
+        return len(MUSCLE_NAMES)
+
+    @property
+    def backend(self) -> str:
+        return "mjx"
+
+    @property
+    def dt(self) -> float:
+        return CONTROL_DT
+
+    # -- episode set-up ------------------------------------------------------------------
+
+    def make_course(self, key: jax.Array | None = None, obstacles=None, strength=None) -> Course:
+        """A course drawn from ``key``, or the given obstacles ((k, 3), k <= slots) and strengths."""
+        n = self.n_slots
+        if obstacles is None:
+            drawn, drawn_strength = sample_course(key, self.config.difficulty, self.config.max_obstacles)
+            active = jnp.ones(n, bool)
+        else:
+            drawn, active = fill_slots(jnp, jnp.asarray(obstacles, dtype=jnp.float32).reshape(-1, 3), n)
+            drawn_strength = jnp.ones(2)
+        if strength is not None:
+            drawn_strength = jnp.asarray(strength, dtype=jnp.float32).reshape(2)
+        return Course(drawn.astype(jnp.float32), active, drawn_strength.astype(jnp.float32))
+
+    def reset(self, rng: jax.Array, obstacles=None, strength=None) -> State:
+        """Default pose at rest, activations 0.05, a new course (see ``make_course``)."""
+        with jax.default_matmul_precision(MATMUL_PRECISIONS[self.config.physics_precision]):
+            return self._reset(rng, obstacles, strength)
+
+    def _reset(self, rng: jax.Array, obstacles=None, strength=None) -> State:
+        key_course, key_next = jax.random.split(rng)
+        course = self.make_course(key_course, obstacles, strength)
+        data = self._place_obstacles(self._data0, course)
+        if self.physics is not None:
+            impulse = self._strength_scale(course) @ self.physics.reset_impulse
+            data = data.replace(userdata=data.userdata.at[opensim_physics.PENDING_IMPULSE].set(impulse.astype(data.userdata.dtype)))
+        obs = self._observe(data, course)
+        zero = jnp.zeros((), jnp.float32)
+        info = {
+            "course": course, "steps": jnp.zeros((), jnp.int32), "key": key_next,
+            "terminal_obs": obs, "truncation": zero, "nonfinite_actions": jnp.zeros((), jnp.int32),
+            "nonfinite_sim": zero,
+        }
+        metrics = {"reward/progress": zero, "reward/ligaments": zero, "pelvis_x": data.qpos[self.layout.qpos[1]]}
+        return State(data, obs, zero, zero, metrics, info)
+
+    def _place_obstacles(self, data: mjx.Data, course: Course) -> mjx.Data:
+        if not self.n_slots:
+            return data
+        pos = jnp.stack([course.obstacles[:, 0], course.obstacles[:, 1], jnp.zeros(self.n_slots)], axis=1)
+        mocap_pos = data.mocap_pos.at[self.layout.obstacle_mocap].set(pos.astype(data.mocap_pos.dtype))
+        return data.replace(mocap_pos=mocap_pos)
+
+    def _strength_scale(self, course: Course) -> jax.Array:
+        """(18,) multipliers of max isometric force: the course's strengths at difficulty 2."""
+        if self.config.difficulty < 2:
+            return jnp.ones(len(MUSCLE_NAMES))
+        return strength_scale(jnp, len(MUSCLE_NAMES), course.strength, self.config.quirks_2017)
+
+    def _obstacle_radius(self, course: Course) -> jax.Array:
+        """(n_slots,) the radius each slot collides with: 0.1 m under the 2017 quirk, else the observed one."""
+        if self.config.quirks_2017:
+            return jnp.full(self.n_slots, OBSTACLE_RADIUS_2017)
+        return collision_radii(jnp, course.obstacles, course.active)
+
+    def _model_for(self, course: Course) -> mjx.Model:
+        """The MJX model of the MuJoCo physics with this course's strengths and obstacle radii."""
+        m = self.mjx_model
+        if self.config.difficulty >= 2:
+            scale = self._strength_scale(course)
+            m = m.replace(actuator_gainprm=m.actuator_gainprm.at[:, 2].multiply(scale),
+                          actuator_biasprm=m.actuator_biasprm.at[:, 2].multiply(scale))
+        if self.n_slots and not self.config.quirks_2017:
+            m = m.replace(geom_size=m.geom_size.at[self.layout.obstacle_geoms, 0].set(self._obstacle_radius(course)))
+        return m
+
+    # -- dynamics ------------------------------------------------------------------------
+
+    def _simulate(self, data: mjx.Data, excitation: jax.Array, course: Course) -> mjx.Data:
+        """One control step: ``n_substeps`` physics steps, then kinematics for the observation."""
+        if self.physics is None:
+            m = self._model_for(course)
+            substep, data = self._mujoco_substep(m), data.replace(ctrl=excitation)
+        else:
+            m = self.mjx_model
+            substep = self._opensim_substep(m, excitation, course)
+        # mjx's stages return some integer fields in the default int dtype (int64 under x64).
+        cast = lambda new, old: jax.tree.map(lambda a, b: a.astype(b.dtype), new, old)
+        data, _ = jax.lax.scan(lambda d, _: (cast(substep(d), d), None), data, None, length=self.n_substeps)
+        # the physics steps leave positions of the pre-integration state: refresh them for the observation.
+        data = mjx.kinematics(m, data)
+        data = mjx.com_pos(m, data)
+        return mjx.com_vel(m, data)
+
+    def _mujoco_substep(self, m: mjx.Model):
+        """One ``mjx.step`` of MuJoCo's muscles and contacts, with the ligaments' torques."""
+        lay = self.layout
+
+        def substep(d):
+            tau = mdl.ligament_torques(jnp, d.qpos[lay.qpos[3:]], d.qvel[lay.qvel[3:]], self._lig_params)
+            return mjx.step(m, d.replace(qfrc_applied=jnp.zeros_like(d.qfrc_applied).at[lay.ligament_dofs].set(tau)))
+        return substep
+
+    def _opensim_substep(self, m: mjx.Model, excitation: jax.Array, course: Course):
+        """One physics step of ``l2r_jax.physics.step`` on MJX's stages."""
+        phys = self.physics
+        strength = self._strength_scale(course)
+        obstacles, radius = course.obstacles[:, :2], self._obstacle_radius(course)
+
+        def substep(d):
+            d = mjx.fwd_position(m, d)
+            d = mjx.fwd_velocity(m, d)
+            q, qd = d.qpos[phys.leg_qpos], d.qvel[phys.leg_dofs]
+            userdata, leg_force = opensim_physics.muscle_step(jnp, phys, excitation, d.userdata, q, qd, strength)
+            centres = d.geom_xpos[phys.sphere_geoms]
+            jac = opensim_physics.sphere_jacobians(jnp, phys, d.cdof, d.subtree_com[phys.root_body], centres)
+            force, damping, stiffness = opensim_physics.contact_forces(jnp, phys, centres, jac, d.qvel, obstacles, radius)
+            force = force.at[phys.leg_dofs].add(leg_force + mdl.ligament_torques(jnp, q, qd, self._lig_params))
+            d = d.replace(qfrc_applied=force, userdata=userdata)
+            d = mjx.fwd_actuation(m, d)
+            d = mjx.fwd_acceleration(m, d)
+            d = mjx.solve(m, d)
+            qpos, qvel = opensim_physics.integrate(jnp, phys.timestep, mjx.full_m(m, d), damping, stiffness, d.qacc, d.qpos,
+                                           d.qvel)
+            return d.replace(qpos=qpos, qvel=qvel, time=d.time + phys.timestep, qacc_warmstart=d.qacc)
+        return substep
+
+    def _observe(self, data: mjx.Data, course: Course) -> jax.Array:
+        lay = self.layout
+        com = data.subtree_com[lay.human_root]
+        bodies = lay.human_bodies
+        com_vel = mdl.com_velocity(jnp, data.cvel[bodies], data.xipos[bodies], com, self.mjx_model.body_mass[bodies])
+        return observation(jnp, data.qpos, data.qvel, data.xpos, com, com_vel, course.obstacles,
+                           course.active, course.strength, lay).astype(jnp.float32)
+
+    def ligament_torques(self, data: mjx.Data) -> jax.Array:
+        """(6,) ligament generalized forces (N m) at ``data``."""
+        lay = self.layout
+        return mdl.ligament_torques(jnp, data.qpos[lay.qpos[3:]], data.qvel[lay.qvel[3:]], self._lig_params)
+
+    def step(self, state: State, action: jax.Array) -> State:
+        """One 10 ms control step; matrix products at ``config.physics_precision``."""
+        with jax.default_matmul_precision(MATMUL_PRECISIONS[self.config.physics_precision]):
+            return self._step(state, action)
+
+    def _step(self, state: State, action: jax.Array) -> State:
+        lay = self.layout
+        info = state.info
+        course = info["course"]
+        bad = ~jnp.isfinite(action)
+        action = jnp.clip(jnp.where(bad, 0.0, action), 0.0, 1.0)
+        data = self._simulate(state.pipeline_state, action, course)
+
+        finite = (jnp.all(jnp.isfinite(data.qpos)) & jnp.all(jnp.isfinite(data.qvel)) & jnp.all(jnp.isfinite(data.act))
+                  & jnp.all(jnp.isfinite(data.userdata)))
+        data = jax.tree.map(lambda new, old: jnp.where(finite, new, old), data, state.pipeline_state)
+        obs = self._observe(data, course)
+        progress = data.qpos[lay.qpos[1]] - state.pipeline_state.qpos[lay.qpos[1]]
+        rew, penalty = reward(jnp, progress, self.ligament_torques(data))
+        rew = jnp.where(finite, rew, 0.0)
+        steps = info["steps"] + 1
+        fell = data.qpos[lay.qpos[2]] < FALL_HEIGHT
+        timeout = steps >= self.config.max_episode_steps
+        done = fell | timeout | ~finite
+        new_info = {
+            **info, "steps": steps, "terminal_obs": obs,
+            "truncation": (timeout & ~fell & finite).astype(jnp.float32),
+            "nonfinite_actions": jnp.sum(bad).astype(jnp.int32),
+            "nonfinite_sim": (~finite).astype(jnp.float32),
+        }
+        f32 = lambda x: x.astype(jnp.float32)
+        metrics = {"reward/progress": f32(jnp.where(finite, progress, 0.0)), "reward/ligaments": f32(-penalty),
+                   "pelvis_x": data.qpos[lay.qpos[1]]}
+        stepped = State(data, obs, rew.astype(jnp.float32), done.astype(jnp.float32), metrics, new_info)
+        if not self.config.auto_reset:
+            return stepped
+        fresh = self.reset(info["key"])
+        fresh_info = {**fresh.info, **{k: new_info[k] for k in ("terminal_obs", "truncation", "nonfinite_actions",
+                                                                 "nonfinite_sim")}}
+        pick = lambda a, b: jax.tree.map(lambda x, y: jnp.where(done, x, y), a, b)
+        return stepped.replace(
+            pipeline_state=pick(fresh.pipeline_state, data), obs=pick(fresh.obs, obs),
+            info=pick(fresh_info, new_info))

@@ -1,0 +1,154 @@
+"""The settings of a training run (``TrainConfig``: ``train.py``'s keys) and what a run folder's
+``config.json`` holds (``saved_config``)."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+from pathlib import Path
+from typing import Any
+
+import jax
+
+from l2r_jax.agents import ddpg, naf, ppo
+from l2r_jax.checks import check_finite_floats
+from l2r_jax.envs.task import PHYSICS, check_matmul_precision
+from l2r_jax.envs.transform import OBS_LAYOUTS
+from l2r_jax.training.evaluate import EPISODE_STEPS
+
+
+@dataclasses.dataclass(frozen=True)
+class EnvSettings:
+    """The environment trained on (``RunEnv`` settings plus the observation layout and frame skip)."""
+
+    difficulty: int = 0  # 0: flat; 1: 3 obstacles; 2: obstacles and random psoas strength
+    max_obstacles: int = 3
+    obs: str = "transformed57"  # "raw41" or "transformed57" (l2r_jax.envs.transform)
+    frame_skip: int = 1  # control steps (10 ms) per action
+    quirks_2017: bool = True
+    max_episode_steps: int = 1000
+    physics_precision: str = "float32"  # or "default": JAX's (RunEnv's EnvConfig)
+    physics: str = "opensim"  # or "mujoco" (RunEnv's EnvConfig)
+
+    def __post_init__(self):
+        check_matmul_precision("env.physics_precision", self.physics_precision)
+        if self.physics not in PHYSICS:
+            raise ValueError(f"env.physics must be one of {PHYSICS}, got {self.physics!r}")
+        if self.obs not in OBS_LAYOUTS:
+            raise ValueError(f"env.obs must be one of {sorted(OBS_LAYOUTS)}, got {self.obs!r}")
+        if self.frame_skip < 1:
+            raise ValueError(f"env.frame_skip must be >= 1, got {self.frame_skip}")
+
+
+@dataclasses.dataclass(frozen=True)
+class DistributedSettings:
+    """Several hosts, one process each (``jax.distributed.initialize``; README: Several GPUs)."""
+
+    coordinator_address: str | None = None  # host:port of process 0, the same for every process
+    num_processes: int = 1
+    process_id: int = 0
+
+    def __post_init__(self):
+        if self.num_processes < 1 or not 0 <= self.process_id < self.num_processes:
+            raise ValueError(f"distributed.process_id={self.process_id} must be in [0, distributed.num_processes="
+                             f"{self.num_processes})")
+        if self.num_processes > 1 and not self.coordinator_address:
+            raise ValueError("distributed.coordinator_address (host:port of process 0) is needed with "
+                             f"distributed.num_processes={self.num_processes}")
+
+
+@dataclasses.dataclass(frozen=True)
+class TrainConfig:
+    algo: Any = dataclasses.field(default_factory=lambda: ddpg.PRESETS["ddpg_report"])  # an algorithm's config
+    env: EnvSettings = dataclasses.field(default_factory=EnvSettings)
+    num_envs: int = 16
+    total_steps: int = 20_000  # env steps of all envs
+    steps_per_epoch: int = 25  # batched env steps per jitted call (DDPG, NAF; PPO's epochs are brax's)
+    seed: int = 0
+    run_dir: str | None = None  # default: runs/<algo>-<date>-<time>
+    resume: str | None = None  # a run_dir to continue from its last checkpoint
+    checkpoint_every: int = 100_000  # env steps
+    eval_every: int = 100_000  # env steps
+    eval_at: tuple[int, ...] = ()  # env steps at which to evaluate as well (e.g. the report's budgets)
+    eval_envs: int = 16
+    eval_seed: int = 12345
+    eval_episode_steps: tuple[int, ...] = EPISODE_STEPS  # control steps per evaluation episode
+    # sd of N(0, sd^2) noise on the evaluation's excitations (l2r_jax.training.evaluate.make_episodes): at
+    # difficulty 0 the episodes of a deterministic policy are copies, with noise they are samples
+    eval_action_noise: float = 0.0
+    max_minutes: float | None = None  # also stop (checkpoint, export) after this much training wall time
+    num_devices: int = 0  # devices to train on, data-parallel (l2r_jax.agents.parallel); 0: every visible one
+    distributed: DistributedSettings = dataclasses.field(default_factory=DistributedSettings)
+    progress: bool = True  # progress bar on stderr
+    # Matrix products of the networks (and of all but the physics, env.physics_precision):
+    # "float32", or "default": JAX's (TF32 on recent GPUs, its documentation says; float32 on CPU).
+    network_precision: str = "float32"
+
+    def __post_init__(self):
+        check_matmul_precision("network_precision", self.network_precision)
+        for name in ("num_envs", "total_steps", "steps_per_epoch", "checkpoint_every", "eval_every", "eval_envs"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
+        if self.num_devices < 0:
+            raise ValueError(f"num_devices must be >= 0 (0: all visible), got {self.num_devices}")
+        if any(s < 1 for s in self.eval_at):
+            raise ValueError(f"eval_at must hold env steps >= 1, got {list(self.eval_at)}")
+        check_finite_floats(self)
+        if self.eval_action_noise < 0:
+            raise ValueError(f"eval_action_noise must be >= 0, got {self.eval_action_noise}")
+        if self.max_minutes is not None and self.max_minutes < 0:
+            raise ValueError(f"max_minutes must be >= 0 (or null: no limit), got {self.max_minutes}")
+        if self.distributed.num_processes > 1:
+            if self.run_dir is None and self.resume is None:
+                raise ValueError("run_dir must be given (the same shared folder) when training across processes")
+            if isinstance(self.algo, ppo.PPOConfig):
+                raise ValueError("algo=ppo across processes is not supported: brax 0.14.2 calls back (logging, "
+                                 "checkpoints) on process 0 only; use one host (all its GPUs)")
+        if isinstance(self.algo, ppo.PPOConfig):
+            self.algo.check_num_envs(self.num_envs)
+        if self.resume is not None and self.run_dir is not None and Path(self.run_dir) != Path(self.resume):
+            raise ValueError(f"resume={self.resume} continues that run in place; run_dir={self.run_dir} differs")
+
+    def devices(self) -> int:
+        """The number of devices the run uses (``num_devices``, or all visible ones)."""
+        return self.num_devices or jax.device_count()
+
+    @property
+    def steps_per_call(self) -> int:
+        """Env steps of all envs per jitted epoch."""
+        return self.num_envs * self.steps_per_epoch
+
+
+ALGORITHMS = {"ddpg": (ddpg.DDPGConfig, ddpg.DDPG), "naf": (naf.NAFConfig, naf.NAF), "ppo": (ppo.PPOConfig, None)}
+
+
+def algorithm_name(algo_cfg) -> str:
+    for name, kind in ALGORITHMS.items():
+        if type(algo_cfg) is kind[0]:
+            return name
+    raise ValueError(f"no algorithm for a config of type {type(algo_cfg).__name__}")
+
+
+def jsonable(x):
+    if dataclasses.is_dataclass(x):
+        return {f.name: jsonable(getattr(x, f.name)) for f in dataclasses.fields(x)}
+    if isinstance(x, (tuple, list)):
+        return [jsonable(v) for v in x]
+    return x
+
+
+# DDPG and NAF settings added after runs were made, at the values those runs trained with.
+OFFPOLICY_ADDED = {"alive_bonus": 0.0, "fall_penalty": 0.0, "ou_sigma_spread": False}
+
+
+def saved_config(run_dir: str | Path) -> dict[str, Any]:
+    """``run_dir/config.json``, with the values that runs from before a setting trained with:
+    one device, JAX's default matmul precision for the networks and the physics, MuJoCo's own
+    muscles and contacts (``env.physics``), noise-free evaluations, and for DDPG and NAF (an
+    ``algo`` with ``ou_sigma``) ``OFFPOLICY_ADDED``."""
+    saved = {"devices": 1, "network_precision": "default", "eval_action_noise": 0.0,
+             **json.loads((Path(run_dir) / "config.json").read_text())}
+    saved["env"] = {"physics_precision": "default", "physics": "mujoco", **saved.get("env", {})}
+    if "ou_sigma" in saved.get("algo", {}):
+        saved["algo"] = {**OFFPOLICY_ADDED, **saved["algo"]}
+    return saved
