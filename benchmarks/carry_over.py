@@ -25,14 +25,13 @@ import json
 import time
 from pathlib import Path
 
-
 import jax
 import numpy as np
-
 from eval_policy import host_act, policy_env
+
 from l2r_jax import run
-from l2r_jax.training.evaluate import make_episodes
 from l2r_jax.policy import PolicyFileError, load_policy
+from l2r_jax.training.evaluate import make_episodes
 
 
 class NoisyPolicy:

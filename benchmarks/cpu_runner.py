@@ -19,17 +19,14 @@ import tempfile
 import time
 from pathlib import Path
 
-
-from l2r_jax import render  # (first: picks a headless GL backend)
-from l2r_jax.run import BATCH, make_env, policy_observation, run_episode, run_episodes
-
 import mujoco
 import numpy as np
 
+from l2r_jax import render  # (first: picks a headless GL backend)
+from l2r_jax.envs.task import OBS_LAYOUTS, PHYSICS
 from l2r_jax.policy import load_policy, save_policy
+from l2r_jax.run import BATCH, make_env, policy_observation, run_episode, run_episodes
 from l2r_jax.training.system import cpu_model
-from l2r_jax.envs.task import PHYSICS
-from l2r_jax.envs.transform import OBS_LAYOUTS
 
 TARGET = 5000.0  # control steps/s
 HIDDEN = (256, 256)  # DDPG's larger actor; layer norm on

@@ -6,7 +6,7 @@ Runs ``l2r_jax.training.evaluate`` (the training evaluation: ``--envs`` envs fro
 ``--seed``, 500- and 1000-control-step episodes) on the policy file's env settings, with the
 policy itself evaluated by ``l2r_jax.policy`` in numpy (a host callback), so that only the
 simulation differs from the CPU runner (``python -m l2r_jax.run``). One row per
-``physics_precision`` (README, Fidelity); ``--json`` also writes the rows.
+``physics_precision`` (docs/throughput.md, "Precision and several GPUs"); ``--json`` also writes the rows.
 """
 
 from __future__ import annotations
@@ -16,14 +16,13 @@ import json
 import time
 from pathlib import Path
 
-
 import jax
 import jax.numpy as jnp
 
-from l2r_jax.training.evaluate import make_evaluate
-from l2r_jax.policy import load_policy
-from l2r_jax.run import env_settings
 from l2r_jax.envs.wrappers import make_env
+from l2r_jax.policy import load_policy
+from l2r_jax.run import env_config
+from l2r_jax.training.evaluate import make_evaluate
 
 
 def host_act(policy):
@@ -35,13 +34,10 @@ def host_act(policy):
 
 
 def policy_env(policy, physics_precision: str = "float32", **settings):
-    """(MJX env without auto-reset, frame skip) of ``policy``'s env settings (``env_settings``;
-    ``settings`` such as ``difficulty`` or ``max_episode_steps`` override them)."""
-    s = env_settings(policy, **settings)
-    env = make_env(obs=policy.obs_layout, frame_skip=s["frame_skip"], difficulty=s["difficulty"],
-                   max_obstacles=s["max_obstacles"], quirks_2017=s["quirks_2017"],
-                   max_episode_steps=s["max_episode_steps"], auto_reset=False, physics_precision=physics_precision)
-    return env, s["frame_skip"]
+    """(MJX env without auto-reset, frame skip) of ``policy``'s env (``run.env_config``; ``settings``
+    such as ``difficulty`` or ``max_episode_steps`` override its file's)."""
+    config = env_config(policy, physics_precision=physics_precision, **settings)
+    return make_env(config, auto_reset=False), config.frame_skip
 
 
 def main():
@@ -55,7 +51,8 @@ def main():
     policy = load_policy(args.policy)
     rows = []
     print(f"{args.policy} on {jax.devices()[0].device_kind}, {args.envs} envs\n")
-    print("| physics_precision | distance, 500 steps (m) | steps survived | distance, 1000 steps (m) | steps survived | wall (s) |")
+    print("| physics_precision | distance, 500 steps (m) | steps survived | distance, 1000 steps (m) | steps survived "
+          "| wall (s) |")
     print("|---|---|---|---|---|---|")
     for precision in args.precisions:
         env, frame_skip = policy_env(policy, precision)

@@ -20,12 +20,12 @@ import json
 
 import numpy as np
 
-from l2r_jax.opensim import fidelity
 from l2r_jax.envs import model as mdl
 from l2r_jax.envs.cpu_env import CpuRunEnv
-from l2r_jax.physics.step import NEWTON_ITERATIONS, TIMESTEP, TRANSIENT_SECONDS, Physics
-from l2r_jax.opensim.reference import ReferenceEnv
 from l2r_jax.envs.task import CONTROL_DT, FALL_HEIGHT
+from l2r_jax.opensim import fidelity
+from l2r_jax.opensim.reference import ReferenceEnv
+from l2r_jax.physics.step import NEWTON_ITERATIONS, TIMESTEP, TRANSIENT_SECONDS, Physics
 
 CHOICES = [  # (label, timestep s, Newton iterations, transient s)
     ("defaults", TIMESTEP, NEWTON_ITERATIONS, TRANSIENT_SECONDS),

@@ -30,7 +30,7 @@ from l2r_jax.training import cli, loop
 
 BUDGETS = (500_000, 1_000_000, 2_000_000, 4_000_000, 8_000_000)
 # The six presets, then the settings at 256 envs that beat the report at every budget on one H100
-# (README, "The report's table on one H100"). ppo_report's num_envs must divide its 128 sequences
+# (docs/training.md, "The report's table on one H100"). ppo_report's num_envs must divide its 128 sequences
 # per update.
 RUNS = ("algo=ddpg_report num_envs=1024", "algo=ddpg num_envs=1024", "algo=naf_report num_envs=1024",
         "algo=naf num_envs=1024", "algo=ppo_report num_envs=128", "algo=ppo num_envs=4096",

@@ -18,7 +18,6 @@ import json
 from pathlib import Path
 
 import jax
-
 from train_curves import evaluations, summarize, train_run
 
 

@@ -2,8 +2,8 @@
 
     python benchmarks/tf32_emulation.py algo=ppo num_envs=256 algo.batch_size=64 algo.num_minibatches=4 seed=1
 
-Takes train.py's arguments and runs train.py. The question it answers on a CPU: the H100 runs of
-2026-12-15 had the networks at JAX's default precision, which on that card may multiply float32
+Takes train.py's arguments and runs train.py. The question it answers on a CPU: H100 runs with the
+networks at JAX's default precision, which on that card may multiply float32
 matrices in TF32 (operands rounded to 10 mantissa bits, float32 sums); does that rounding alone
 change what PPO learns? Every flax ``Dense`` layer (all networks of ddpg, naf and brax's ppo, not
 the physics) computes ``tf32(x) @ tf32(W)``, and its gradients round both operands of each of
@@ -18,12 +18,13 @@ import runpy
 import sys
 from pathlib import Path
 
-import l2r_jax  # noqa: F401  (before jax: its XLA flag)
 import flax.linen.linear
 import jax
 import jax.numpy as jnp
 import numpy as np
 from jax import lax
+
+import l2r_jax  # noqa: F401  (before jax: its XLA flag)
 
 MANTISSA_BITS_DROPPED = 13  # float32 keeps 23, TF32 10
 

@@ -21,12 +21,11 @@ import json
 import jax
 import mujoco
 from mujoco import mjx
+from speed import c_mujoco_rate, mjx_rate, nonfinite_count, opensim_rate
 
 import l2r_jax
-from speed import c_mujoco_rate, mjx_rate, nonfinite_count, opensim_rate
-from l2r_jax.training.system import cpu_model
 from l2r_jax.envs.task import PHYSICS
-
+from l2r_jax.training.system import cpu_model
 
 LEVERS = [  # (label, RunEnv settings, physics options changed for profiling only)
     ("4 solver iterations (default 8)", dict(solver_iterations=4), {}),

@@ -24,6 +24,7 @@ import os
 import sys
 import warnings
 
+
 def jaxlib_version() -> tuple[int, int]:
     """The installed jaxlib's (major, minor), from its package metadata (without importing it)."""
     from importlib.metadata import version

@@ -12,7 +12,8 @@ Observations are float32 in the ``obs_layout`` ("raw41", the graded observation,
 Each action is held ``frame_skip`` control steps of 10 ms (rewards summed). ``terminated``: the
 pelvis fell below 0.65 m (or the simulation went non-finite); ``truncated``: ``max_episode_steps``
 control steps (the graded 1000) were reached. ``reset()`` without a seed draws the course seed from
-the env's ``np_random``. ``physics``: "opensim" (the default) or "mujoco" (``EnvConfig.physics``). ``render_mode="rgb_array"`` renders offscreen (``l2r_jax.render``).
+the env's ``np_random``. ``physics``: "opensim" (the default) or "mujoco" (``EnvConfig.physics``).
+``render_mode="rgb_array"`` renders offscreen (``l2r_jax.render``).
 Note that ``gym.make(..., max_episode_steps=N)`` adds Gymnasium's ``TimeLimit`` of N agent steps
 instead of setting the env's own limit; pass ``episode_steps=N`` (control steps) for that.
 """
@@ -21,42 +22,46 @@ from __future__ import annotations
 
 from typing import Any
 
-from l2r_jax import render as _render  # first: picks a headless GL backend before mujoco loads
-
 import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
+from l2r_jax import render as _render  # first: picks a headless GL backend before mujoco loads
 from l2r_jax.envs.cpu_env import CpuRunEnv
+from l2r_jax.envs.task import CONTROL_DT, OBS_LAYOUTS, EnvConfig
 from l2r_jax.names import MUSCLE_NAMES
 from l2r_jax.run import policy_observation
-from l2r_jax.envs.task import CONTROL_DT, FALL_HEIGHT
-from l2r_jax.envs.transform import OBS_LAYOUTS
 
 ENV_ID = "L2R-v0"
 
 
+GYM_KEYWORDS = {"obs": "obs_layout", "max_episode_steps": "episode_steps"}  # EnvConfig field -> keyword here
+
+
 class L2REnv(gym.Env):
     """``L2REnv(difficulty=0, max_obstacles=3, quirks_2017=True, obs_layout="raw41", frame_skip=1,
-    episode_steps=1000, render_mode=None, width=640, height=360)``."""
+    episode_steps=1000, physics="opensim", render_mode=None, width=640, height=360)``: the
+    ``EnvConfig`` of those settings (``obs_layout`` is its ``obs``, ``episode_steps`` its
+    ``max_episode_steps``), which checks them."""
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": round(1 / CONTROL_DT)}
 
     def __init__(self, difficulty: int = 0, max_obstacles: int = 3, quirks_2017: bool = True,
                  obs_layout: str = "raw41", frame_skip: int = 1, episode_steps: int = 1000,
                  render_mode: str | None = None, width: int = 640, height: int = 360, physics: str = "opensim"):
-        if obs_layout not in OBS_LAYOUTS:
-            raise ValueError(f"obs_layout must be one of {sorted(OBS_LAYOUTS)}, got {obs_layout!r}")
-        if type(frame_skip) is not int or frame_skip < 1:
-            raise ValueError(f"frame_skip must be an int >= 1, got {frame_skip!r}")
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"render_mode must be None or one of {self.metadata['render_modes']}, got {render_mode!r}")
-        self.sim = CpuRunEnv(difficulty=difficulty, max_obstacles=max_obstacles, quirks_2017=quirks_2017,
-                             max_episode_steps=episode_steps, physics=physics)
-        self.obs_layout, self.frame_skip, self.render_mode = obs_layout, frame_skip, render_mode
+        try:
+            config = EnvConfig(difficulty=difficulty, max_obstacles=max_obstacles, quirks_2017=quirks_2017,
+                               obs=obs_layout, frame_skip=frame_skip, max_episode_steps=episode_steps, physics=physics)
+        except ValueError as e:  # name the keyword given here: "env.obs ..." -> "obs_layout: env.obs ..."
+            field = str(e).split()[0].removeprefix("env.")
+            raise ValueError(f"{GYM_KEYWORDS.get(field, field)}: {e}") from None
+        self.sim = CpuRunEnv(config)
+        self.obs_layout, self.frame_skip, self.render_mode = config.obs, config.frame_skip, render_mode
         self.width, self.height = width, height
         self.metadata = {**self.metadata, "render_fps": 1 / (CONTROL_DT * frame_skip)}
-        self.observation_space = spaces.Box(-np.inf, np.inf, (OBS_LAYOUTS[obs_layout],), np.float32)
+        self.observation_space = spaces.Box(-np.inf, np.inf, (OBS_LAYOUTS[config.obs],), np.float32)
         self.action_space = spaces.Box(0.0, 1.0, (len(MUSCLE_NAMES),), np.float32)
         self._raw = self._prev = None
         self._renderer = None
@@ -93,10 +98,9 @@ class L2REnv(gym.Env):
             total += reward
             if done:
                 break
-        fell = bool(self._raw[2] < FALL_HEIGHT)
-        terminated = fell or info["nonfinite_sim"]
-        truncated = bool(info["truncation"])
-        extra = {"fell": fell, "nonfinite_sim": info["nonfinite_sim"], "nonfinite_actions": info["nonfinite_actions"]}
+        terminated = info["fell"] or info["nonfinite_sim"]
+        truncated = info["truncation"]
+        extra = {"fell": info["fell"], "nonfinite_sim": info["nonfinite_sim"], "nonfinite_actions": info["nonfinite_actions"]}
         return self._observation(), float(total), bool(terminated), truncated, self._info(**extra)
 
     def render(self):

@@ -34,15 +34,17 @@ import json
 import os
 import tempfile
 import zipfile
+from collections.abc import Mapping, Sequence
 from pathlib import Path
-from typing import Any, Mapping, Sequence
+from typing import Any
 
 import numpy as np
 
+from l2r_jax.envs.task import OBS_LAYOUTS
+
 FORMAT = "l2r_jax.policy/1"
-OBS_SIZES = {"raw41": 41, "transformed57": 57}
 ACTION_SIZE = 18
-LAYER_NORM_EPS = 1e-6  # as l2r_jax.agents.networks
+LAYER_NORM_EPS = 1e-6  # flax's default, which l2r_jax.agents.networks uses
 
 
 def _sigmoid(x):
@@ -131,7 +133,7 @@ def save_policy(path, layers: Sequence[Layer], *, algo: str, obs_layout: str, ac
                 info: dict | None = None) -> None:
     """Write a policy file atomically (a temp file in the same folder, then ``os.replace``).
     Raises ValueError, writing nothing, for anything ``load_policy`` would refuse."""
-    obs_size = OBS_SIZES.get(obs_layout, 0)
+    obs_size = OBS_LAYOUTS.get(obs_layout, 0)
     meta = {"format": FORMAT, "algo": algo, "obs_layout": obs_layout, "obs_size": obs_size,
             "action_size": ACTION_SIZE, "activation": activation, "layer_norm": bool(layer_norms),
             "output": output, "n_layers": len(layers), "env": env, "info": info or {}}
@@ -232,10 +234,10 @@ def _parse_meta(meta) -> dict:
     for k, t in _META_TYPES.items():
         if type(meta[k]) is not t:  # not isinstance: bool is an int
             raise ValueError(f"meta {k} must be {t.__name__}, got {meta[k]!r}")
-    for k, allowed in (("obs_layout", OBS_SIZES), ("activation", ACTIVATIONS), ("output", OUTPUTS)):
+    for k, allowed in (("obs_layout", OBS_LAYOUTS), ("activation", ACTIVATIONS), ("output", OUTPUTS)):
         if meta[k] not in allowed:
             raise ValueError(f"unknown {k} {meta[k]!r}, expected one of {sorted(allowed)}")
-    for k, value in (("obs_size", OBS_SIZES[meta["obs_layout"]]), ("action_size", ACTION_SIZE)):
+    for k, value in (("obs_size", OBS_LAYOUTS[meta["obs_layout"]]), ("action_size", ACTION_SIZE)):
         if meta[k] != value:
             raise ValueError(f"meta {k} is {meta[k]}, expected {value}")
     if meta["n_layers"] < 1:

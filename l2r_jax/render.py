@@ -166,8 +166,8 @@ def plot_episode(trajectory: dict, path, title: str | None = None) -> None:
     import matplotlib.pyplot as plt
 
     from l2r_jax.envs.model import LEG_JOINTS
-    from l2r_jax.names import MUSCLE_NAMES
     from l2r_jax.envs.task import FALL_HEIGHT
+    from l2r_jax.names import MUSCLE_NAMES
 
     t, raw, act = trajectory["time"], trajectory["raw_obs"], trajectory["activations"]
     fig, (ax_q, ax_y, ax_a) = plt.subplots(3, 1, figsize=(10, 9), sharex=True,
@@ -198,9 +198,7 @@ def probe(width: int = 64, height: int = 48) -> str | None:
     from l2r_jax.envs import model as mdl
 
     m = mdl.build(0)
-    d = mujoco.MjData(m)
-    mujoco.mj_resetDataKeyframe(m, d, 0)
-    mujoco.mj_forward(m, d)
+    d = mdl.at_rest(m)
     try:
         with FrameRenderer(m, width, height) as frame:
             image = frame(d)

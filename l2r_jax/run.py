@@ -17,62 +17,37 @@ Library use: ``make_env(policy)`` and ``run_episode(policy, env, seed, record=Tr
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import sys
 import time
+from collections.abc import Callable
 from pathlib import Path
-from typing import Any, Callable
-
-from l2r_jax import render as _render  # first: picks a headless GL backend before mujoco loads
+from typing import Any
 
 import numpy as np
 
+from l2r_jax import render as _render  # first: picks a headless GL backend before mujoco loads
 from l2r_jax.envs.cpu_env import CpuRunEnv, step_many
-from l2r_jax.policy import Policy, PolicyFileError, load_policy
-from l2r_jax.envs.task import CONTROL_DT, FALL_HEIGHT, PHYSICS, EnvConfig
+from l2r_jax.envs.task import CONTROL_DT, ENV_CONFIG_BEFORE, PHYSICS, EnvConfig, check_frame_skip
 from l2r_jax.envs.transform import N_OBSTACLES_AHEAD, transformed57_one
+from l2r_jax.policy import Policy, PolicyFileError, load_policy
 
-_DEFAULTS = EnvConfig()
 BATCH = 64  # episodes in lockstep: the OpenSim-like physics' numpy laws evaluated for all at once
 
 
-POLICY_PHYSICS_BEFORE = "mujoco"  # the physics of policies whose file records none (made before the setting)
+def env_config(policy: Policy, **settings) -> EnvConfig:
+    """The env to run ``policy`` in: its file's settings (``EnvConfig.from_saved`` of ``meta["env"]``:
+    a file that records no physics was trained on "mujoco") and observation layout, with the given
+    ``settings`` that are not None instead (``difficulty=2``, ...). Raises ValueError naming a bad
+    or unknown setting."""
+    saved = EnvConfig.from_saved({**policy.env, "obs": policy.obs_layout})
+    return dataclasses.replace(saved, **{k: v for k, v in settings.items() if v is not None})
 
 
-def policy_physics(policy: Policy) -> str:
-    """The physics ``policy`` was trained on: its ``env.physics``, else ``POLICY_PHYSICS_BEFORE``."""
-    return policy.env.get("physics", POLICY_PHYSICS_BEFORE)
-
-
-def env_settings(policy: Policy, difficulty: int | None = None, max_obstacles: int | None = None,
-                 max_episode_steps: int | None = None, physics: str | None = None) -> dict[str, Any]:
-    """The env settings to run ``policy`` with: the given ones, else the policy's, else ``EnvConfig``'s.
-    Keys: difficulty, max_obstacles, quirks_2017, frame_skip, max_episode_steps, physics. Raises ValueError."""
-    saved = {**policy.env, "physics": policy_physics(policy)}
-    given = {"difficulty": difficulty, "max_obstacles": max_obstacles, "max_episode_steps": max_episode_steps,
-             "physics": physics}
-    out = {}
-    for key, fallback in (("difficulty", _DEFAULTS.difficulty), ("max_obstacles", _DEFAULTS.max_obstacles),
-                          ("quirks_2017", _DEFAULTS.quirks_2017), ("frame_skip", 1),
-                          ("max_episode_steps", _DEFAULTS.max_episode_steps), ("physics", _DEFAULTS.physics)):
-        value = given.get(key)
-        out[key] = saved.get(key, fallback) if value is None else value
-    k = out["frame_skip"]
-    if type(k) is not int or k < 1:
-        raise ValueError(f"frame_skip must be an int >= 1, got {k!r}")
-    if type(out["quirks_2017"]) is not bool:
-        raise ValueError(f"quirks_2017 must be a bool, got {out['quirks_2017']!r}")
-    EnvConfig(**{k: out[k] for k in ("difficulty", "max_obstacles", "quirks_2017", "max_episode_steps", "physics")})
-    return out
-
-
-def make_env(policy: Policy, **overrides) -> CpuRunEnv:
-    """A ``CpuRunEnv`` with ``env_settings(policy, **overrides)``; its ``frame_skip`` is set as an attribute."""
-    s = env_settings(policy, **overrides)
-    env = CpuRunEnv(difficulty=s["difficulty"], max_obstacles=s["max_obstacles"], quirks_2017=s["quirks_2017"],
-                    max_episode_steps=s["max_episode_steps"], physics=s["physics"])
-    env.frame_skip = s["frame_skip"]
-    return env
+def make_env(policy: Policy, **settings) -> CpuRunEnv:
+    """A ``CpuRunEnv`` of ``env_config(policy, **settings)``."""
+    return CpuRunEnv(env_config(policy, **settings))
 
 
 def policy_observation(layout: str, raw: np.ndarray, prev_raw: np.ndarray, env: CpuRunEnv) -> np.ndarray:
@@ -89,10 +64,10 @@ def run_episode(policy: Policy, env: CpuRunEnv, seed: int, *, frame_skip: int | 
                 record: bool = False, callback: Callable[[CpuRunEnv], None] | None = None) -> dict[str, Any]:
     """One episode of ``policy`` on the graded course of ``seed``, until a fall or the step limit.
 
-    Each action is repeated ``frame_skip`` control steps (default ``env.frame_skip`` as set by
-    ``make_env``, else 1), stopping at the end of the episode, as ``l2r_jax.envs.wrappers.FrameSkip``;
-    transformed57 velocities span one control step. ``callback(env)`` runs after the reset and
-    after every control step (e.g. to render frames).
+    Each action is repeated ``frame_skip`` control steps (default ``env.config.frame_skip``), stopping
+    at the end of the episode, as ``l2r_jax.envs.wrappers.FrameSkip``; transformed57 velocities span
+    one control step. ``callback(env)`` runs after the reset and after every control step (e.g. to
+    render frames).
 
     Returns ``seed``, ``distance_m`` (pelvis x progress), ``steps`` (control steps), ``score``
     (sum of rewards), ``fell``, ``truncated`` (step limit), ``nonfinite_sim``, and with ``record``
@@ -140,8 +115,7 @@ class _Episode:
     def result(self) -> dict[str, Any]:
         raw, info = self.raw, self.info
         out = {"seed": self.seed, "distance_m": float(raw[1] - self.x0), "steps": self.steps, "score": float(self.score),
-               "fell": bool(raw[2] < FALL_HEIGHT), "truncated": bool(info.get("truncation", False)),
-               "nonfinite_sim": bool(info.get("nonfinite_sim", False))}
+               "fell": info["fell"], "truncated": info["truncation"], "nonfinite_sim": info["nonfinite_sim"]}
         if self.record:
             out["trajectory"] = {"time": np.arange(self.steps + 1) * CONTROL_DT,
                                  **{k: np.array(v) for k, v in self.trace.items()}}
@@ -154,9 +128,7 @@ def run_episodes(policy: Policy, envs: list[CpuRunEnv], seeds, *, frame_skip: in
     next seed when its episode ends; the OpenSim-like physics' laws are evaluated for all of them at
     once, ``cpu_env.step_many``): the same results, in ``seeds``' order, as one at a time. The envs
     must share one config; the policy acts on each env's observation alone."""
-    k = getattr(envs[0], "frame_skip", 1) if frame_skip is None else frame_skip
-    if type(k) is not int or k < 1:
-        raise ValueError(f"frame_skip must be an int >= 1, got {k!r}")
+    k = envs[0].config.frame_skip if frame_skip is None else check_frame_skip(frame_skip, "frame_skip")
     pending = list(enumerate(seeds))[::-1]
     running: dict[int, tuple[int, _Episode]] = {}  # env index -> (seed index, episode)
     results: list[dict[str, Any] | None] = [None] * len(pending)
@@ -189,7 +161,7 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--max-obstacles", type=int, help="default: the policy's")
     p.add_argument("--max-episode-steps", type=int, help="control steps (10 ms); default: the policy's, else 1000")
     p.add_argument("--physics", choices=PHYSICS,
-                   help=f"default: the policy's (its file's env.physics; {POLICY_PHYSICS_BEFORE!r} if it records none)")
+                   help=f"default: the policy's (its file's env.physics; {ENV_CONFIG_BEFORE['physics']!r} if it records none)")
     p.add_argument("--video", help="render the first episode to this .mp4 or .gif")
     p.add_argument("--plot", help="plot the first episode's joint angles and muscle activations to this .png")
     p.add_argument("--batch", type=int, default=BATCH,
@@ -231,9 +203,10 @@ def main(argv=None) -> int:
                        max_episode_steps=args.max_episode_steps, physics=args.physics)
     except ValueError as e:
         return _fail(f"{args.policy}: {e}")
-    if env.config.physics != policy_physics(policy):
+    trained_on = env_config(policy).physics
+    if env.config.physics != trained_on:
         print(f"warning: running on the {env.config.physics} physics a policy trained on the "
-              f"{policy_physics(policy)} physics: distances are not comparable", file=sys.stderr)
+              f"{trained_on} physics: distances are not comparable", file=sys.stderr)
     policy_difficulty = policy.env.get("difficulty")
     if args.difficulty is not None and policy_difficulty is not None and args.difficulty != policy_difficulty:
         print(f"note: running at difficulty {args.difficulty}; the policy was trained at difficulty "
@@ -284,7 +257,7 @@ def main(argv=None) -> int:
     total_steps = sum(r["steps"] for r in results)
     summary = {"summary": True, "episodes": len(results), "seed": args.seed, "difficulty": env.config.difficulty,
                "policy_difficulty": policy_difficulty, "max_obstacles": env.config.max_obstacles,
-               "frame_skip": env.frame_skip, "obs_layout": policy.obs_layout, "physics": env.config.physics,
+               "frame_skip": env.config.frame_skip, "obs_layout": policy.obs_layout, "physics": env.config.physics,
                "mean_distance_m": float(dist.mean()), "std_distance_m": float(dist.std()),
                "mean_steps": total_steps / len(results), "mean_score": float(np.mean([r["score"] for r in results])),
                "falls": sum(r["fell"] for r in results), "wall_s": round(wall, 3),

@@ -91,8 +91,8 @@ def zeros_action(n=NUM_ENVS):
 
 class Bandit(Env):
     """One-step episodes: observation all ones, reward -sum((a - 0.7)^2). A problem with a
-    known answer (the best action is 0.7) for the training loops, without MJX; ``config`` and
-    ``dt`` as ``RunEnv``'s, so that the driver and brax accept it in its place."""
+    known answer (the best action is 0.7) for the training loops, without MJX; ``config``,
+    ``auto_reset`` and ``dt`` as ``RunEnv``'s, so that the driver and brax accept it in its place."""
 
     backend = "none"
     dt = 0.01  # s, one control step
@@ -101,7 +101,7 @@ class Bandit(Env):
 
     def __init__(self, observation_size=3, action_size=2, auto_reset=True):
         self.observation_size, self.action_size = observation_size, action_size
-        self.config = SimpleNamespace(auto_reset=auto_reset, max_episode_steps=1)
+        self.auto_reset, self.config = auto_reset, SimpleNamespace(max_episode_steps=1)
 
     def reset(self, rng):
         del rng

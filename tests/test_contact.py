@@ -3,8 +3,8 @@
 import numpy as np
 import pytest
 
-from l2r_jax.physics import contact
 from l2r_jax.envs.cpu_env import CpuRunEnv
+from l2r_jax.physics import contact
 
 FOOT = contact.Material.combine(6e5, 1.5, 6e5, 1.5, (0.8, 0.8, 0.0), transition_velocity=0.1)
 

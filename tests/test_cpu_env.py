@@ -9,14 +9,13 @@ import jax.numpy as jnp
 import mujoco
 import numpy as np
 import pytest
+from conftest import NUM_ENVS
 
 from l2r_jax.envs import model as mdl
 from l2r_jax.envs.cpu_env import CpuRunEnv, step_many
-from l2r_jax.physics.step import PENDING_IMPULSE
 from l2r_jax.envs.obstacles import obstacles_2017
 from l2r_jax.envs.task import observation, reward
-
-from conftest import NUM_ENVS
+from l2r_jax.physics.step import PENDING_IMPULSE
 
 
 def test_imports_no_jax():  # system: the CPU runner's benchmark names the host CPU with it

@@ -11,15 +11,14 @@ import jax.numpy as jnp
 import mujoco
 import numpy as np
 import pytest
+from conftest import NUM_ENVS, zeros_action
 
 import l2r_jax
 from l2r_jax.envs import model as mdl
-from l2r_jax.physics import contact
-from l2r_jax.physics import step as physics_module
 from l2r_jax.envs.cpu_env import CpuRunEnv
 from l2r_jax.envs.obstacles import obstacles_2017
-
-from conftest import NUM_ENVS, zeros_action
+from l2r_jax.physics import contact
+from l2r_jax.physics import step as physics_module
 
 
 def first(tree, i=0):
@@ -79,9 +78,7 @@ def test_jitted_reset_and_step_over_a_batch_have_shapes_and_no_nans(name, reques
 def test_reset_observation_equals_mujoco_data_and_the_spec(flat):
     obs = np.asarray(flat.reset_batch().obs[0])
     m = flat.env.mj_model
-    d = mujoco.MjData(m)
-    mujoco.mj_resetDataKeyframe(m, d, 0)
-    mujoco.mj_forward(m, d)
+    d = mdl.at_rest(m)
     mujoco.mj_subtreeVel(m, d)
     joint = lambda n: d.joint(n).qpos[0]
     pelvis = d.body("pelvis").id
@@ -303,10 +300,7 @@ def test_parked_obstacle_slot_just_touches_the_toes():
     """Spec: a slot parked at (0, -0.1) colliding as r = 0.1 touches the toes by about 0.07 mm: in
     the MuJoCo physics a contact of that depth; in the OpenSim-like one its Hertz force (< 1 N)."""
     m = mdl.build(1, physics="mujoco")
-    d = mujoco.MjData(m)
-    mujoco.mj_resetDataKeyframe(m, d, 0)
-    d.mocap_pos[0] = [0.0, -0.1, 0.0]
-    mujoco.mj_forward(m, d)
+    d = mdl.at_rest(m, mocap_pos=[[0.0, -0.1, 0.0]])
     obstacle = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, "obstacle_0")
     dists = [d.contact[i].dist for i in range(d.ncon) if obstacle in (d.contact[i].geom1, d.contact[i].geom2)]
     assert len(dists) == 2  # both toes, nothing else

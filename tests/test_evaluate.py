@@ -4,10 +4,9 @@ the bandit (one-step episodes, reward -sum((a - 0.7)^2) counted as progress), wi
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from conftest import Bandit
 
 from l2r_jax.training.evaluate import make_episodes, make_evaluate
-
-from conftest import Bandit
 
 ENVS = 2048
 

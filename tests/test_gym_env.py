@@ -13,9 +13,9 @@ gym = pytest.importorskip("gymnasium")
 
 from gymnasium.utils.env_checker import check_env  # noqa: E402
 
-from l2r_jax.gym_env import ENV_ID, L2REnv  # noqa: E402  (registers L2R-v0)
 from l2r_jax.envs.cpu_env import CpuRunEnv  # noqa: E402
 from l2r_jax.envs.obstacles import obstacles_2017  # noqa: E402
+from l2r_jax.gym_env import ENV_ID, L2REnv  # noqa: E402  (registers L2R-v0)
 
 ROOT = Path(__file__).resolve().parent.parent
 # subprocess.run forks and execs at once: safe, though JAX (once initialized) warns of any fork.

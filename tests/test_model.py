@@ -9,10 +9,10 @@ import numpy as np
 import pytest
 from mujoco import mjx
 
-from l2r_jax.opensim import convert, osim
 from l2r_jax.envs import model as mdl
-from l2r_jax.physics import step as physics
 from l2r_jax.names import MUSCLE_NAMES
+from l2r_jax.opensim import convert, osim
+from l2r_jax.physics import step as physics
 
 # Default-pose body origins and centre of mass measured in OpenSim 4.6 (runenv-2017 spec), m.
 OPENSIM_DEFAULT = {
@@ -25,10 +25,7 @@ OPENSIM_COM = (-0.0697, 0.9708)
 @pytest.fixture(scope="module")
 def mj():
     m = mdl.build(0, physics="mujoco")
-    d = mujoco.MjData(m)
-    mujoco.mj_resetDataKeyframe(m, d, 0)
-    mujoco.mj_forward(m, d)
-    return m, d
+    return m, mdl.at_rest(m)
 
 
 def simulate(m, actions):

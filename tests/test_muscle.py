@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 
 from l2r_jax.envs import model as mdl
-from l2r_jax.physics import muscle
 from l2r_jax.names import MUSCLE_NAMES
+from l2r_jax.physics import muscle
 from l2r_jax.physics.step import Physics
 
 

@@ -10,8 +10,8 @@ import pytest
 
 from l2r_jax.agents import naf, offpolicy
 from l2r_jax.agents.networks import MLP
-from l2r_jax.policy import flax_mlp_layers, load_policy, save_policy
 from l2r_jax.agents.replay import Transition
+from l2r_jax.policy import flax_mlp_layers, load_policy, save_policy
 
 
 def perturbed(params, seed, scale=0.3):

@@ -7,10 +7,10 @@ from pathlib import Path
 
 import nbclient
 import nbformat
-
 from conftest import NUM_ENVS
-from l2r_jax.policy import load_policy
 from test_training import TINY, TINY_ALGO
+
+from l2r_jax.policy import load_policy
 
 ROOT = Path(__file__).resolve().parent.parent
 NOTEBOOK = ROOT / "notebooks" / "quickstart.ipynb"

@@ -4,9 +4,9 @@ import numpy as np
 import pytest
 
 from l2r_jax.envs import model as mdl
+from l2r_jax.names import LEG_JOINTS, MUSCLE_NAMES
 from l2r_jax.opensim import osim, pathfit
 from l2r_jax.physics import paths
-from l2r_jax.names import LEG_JOINTS, MUSCLE_NAMES
 from l2r_jax.physics.step import Physics
 
 

@@ -4,9 +4,9 @@ import numpy as np
 import pytest
 
 from l2r_jax.envs import model as mdl
-from l2r_jax.physics import step as physics
 from l2r_jax.envs.cpu_env import CpuRunEnv
 from l2r_jax.names import MUSCLE_NAMES
+from l2r_jax.physics import step as physics
 
 
 @pytest.fixture(scope="module")

@@ -14,8 +14,7 @@ import numpy as np
 import pytest
 
 from l2r_jax.agents.networks import MLP
-from l2r_jax.policy import (PolicyFileError, brax_mlp_layers, flax_mlp_layers, load_policy,
-                            save_policy)
+from l2r_jax.policy import PolicyFileError, brax_mlp_layers, flax_mlp_layers, load_policy, save_policy
 
 ROOT = Path(__file__).parent.parent
 ENV = {"difficulty": 2, "max_obstacles": 10, "quirks_2017": True, "frame_skip": 4, "max_episode_steps": 1000}

@@ -14,13 +14,13 @@ import jax.numpy as jnp
 import numpy as np
 import orbax.checkpoint as ocp
 import pytest
+from conftest import run_files
 
 import l2r_jax
 from l2r_jax.agents import ppo
+from l2r_jax.envs.task import EnvConfig
+from l2r_jax.policy import load_policy, save_policy
 from l2r_jax.training import checkpoints, config, logs, loop, run_folder
-from l2r_jax.policy import load_policy
-
-from conftest import run_files
 
 TINY = dataclasses.replace(ppo.PRESETS["ppo_report"], unroll_length=5, batch_size=4, num_minibatches=2,
                            num_updates_per_batch=1)
@@ -29,7 +29,8 @@ WARMUP = 2 * NUM_ENVS  # env steps of the driver's normalizer warm-up
 BONUS = 0.01  # m per env step survived, the driver's alive bonus
 EPISODE = 20  # control steps
 ENV_SETTINGS = {"difficulty": 0, "max_obstacles": 3, "obs": "transformed57", "frame_skip": 2, "quirks_2017": True,
-                "max_episode_steps": EPISODE, "physics_precision": "float32", "physics": "opensim"}
+                "max_episode_steps": EPISODE, "physics_precision": "float32", "physics": "opensim", "timestep": None,
+                "solver_iterations": None, "ls_iterations": None, "model_path": None}
 
 
 def finite(tree):
@@ -45,8 +46,8 @@ def driver_config(run_dir, **overrides):
     """train.py's path on transformed57 with frame skip 2: the warm-up (8 env steps), then 3
     brax epochs (eval every 120, checkpoints every 80 env steps) of 2 updates; episodes of 20
     control steps = 10 env steps; the alive bonus."""
-    return config.TrainConfig(algo=dataclasses.replace(TINY, normalizer_warmup=2, alive_bonus=BONUS), env=config.EnvSettings(obs="transformed57", frame_skip=2,
-                                                                    max_episode_steps=EPISODE),
+    return config.TrainConfig(algo=dataclasses.replace(TINY, normalizer_warmup=2, alive_bonus=BONUS),
+                              env=EnvConfig(obs="transformed57", frame_skip=2, max_episode_steps=EPISODE),
                                 num_envs=NUM_ENVS, total_steps=200, checkpoint_every=80, eval_every=120, eval_envs=2,
                                 eval_episode_steps=(EPISODE,), progress=False, run_dir=str(run_dir), **overrides)
 
@@ -159,7 +160,8 @@ def test_export_without_normalization_writes_the_identity(tmp_path):
     from brax.training.acme import running_statistics
 
     params = (running_statistics.init_state(jnp.zeros(41)), nets.policy_network.init(jax.random.PRNGKey(0)))
-    ppo.export_ppo_policy(tmp_path / "p.npz", params, cfg, {**ENV_SETTINGS, "obs": "raw41"}, "raw41")
+    save_policy(tmp_path / "p.npz", **ppo.policy_network(cfg, params), algo="ppo", obs_layout="raw41",
+                env={**ENV_SETTINGS, "obs": "raw41"})
     policy = load_policy(tmp_path / "p.npz")
     assert policy.activation == "swish" and (policy.obs_mean == 0).all() and (policy.obs_std == 1).all()
     obs = jax.random.normal(jax.random.PRNGKey(1), (16, 41)) * 3

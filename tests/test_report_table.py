@@ -5,7 +5,6 @@ import sys
 from pathlib import Path
 
 import pytest
-
 import report_table  # benchmarks/report_table.py (benchmarks/ is on pytest's pythonpath)
 
 from l2r_jax.agents import ddpg, naf, ppo

@@ -12,9 +12,10 @@ import pytest
 
 from l2r_jax.envs.cpu_env import CpuRunEnv
 from l2r_jax.envs.obstacles import obstacles_2017
+from l2r_jax.envs.task import OBS_LAYOUTS
+from l2r_jax.envs.transform import transformed_observation
 from l2r_jax.policy import load_policy, save_policy
 from l2r_jax.run import main, make_env, policy_observation, run_episode, run_episodes
-from l2r_jax.envs.transform import OBS_LAYOUTS, transformed_observation
 
 ROOT = Path(__file__).resolve().parent.parent
 # subprocess.run forks and execs at once: safe, though JAX (once initialized) warns of any fork.

@@ -13,15 +13,15 @@ import jax.numpy as jnp
 import mujoco
 import numpy as np
 import pytest
+from conftest import Bandit, run_files
 
 from l2r_jax.agents import ddpg, normalizer, offpolicy, ppo, replay
-from l2r_jax.training import checkpoints, cli, config, logs, loop, run_folder, system
 from l2r_jax.compat import XLA_CPU_FLAGS
-from l2r_jax.training.interrupt import StopOnSignal
-from l2r_jax.policy import load_policy, save_policy
+from l2r_jax.envs.task import EnvConfig
 from l2r_jax.envs.wrappers import SurvivalShaping, survival_shaped
-
-from conftest import Bandit, run_files
+from l2r_jax.policy import load_policy, save_policy
+from l2r_jax.training import checkpoints, cli, config, logs, loop, run_folder, system
+from l2r_jax.training.interrupt import StopOnSignal
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -228,7 +228,7 @@ def test_config_errors_name_the_field():
     with pytest.raises(ValueError, match="algo.batch_size"):
         dataclasses.replace(ddpg.PRESETS["ddpg"], batch_size=0)
     with pytest.raises(ValueError, match="env.obs must be one of"):
-        config.EnvSettings(obs="raw42")
+        EnvConfig(obs="raw42")
 
 
 # -- the driver -----------------------------------------------------------------------------------
@@ -414,7 +414,7 @@ def test_an_existing_run_dir_is_never_overwritten(tiny_run):
 
 
 def test_resume_refuses_changed_settings_and_names_both_values(tiny_run):
-    cfg = tiny_config(None, resume=str(tiny_run), num_envs=4, env=config.EnvSettings(obs="raw41"))
+    cfg = tiny_config(None, resume=str(tiny_run), num_envs=4, env=EnvConfig(obs="raw41"))
     with pytest.raises(run_folder.RunDirError, match=r"env, num_envs differ .*env.obs: 'transformed57' in the run, "
                                                    r"'raw41' given; num_envs: 8 in the run, 4 given"):
         loop.train(cfg)
@@ -516,7 +516,7 @@ def old_run(run_dir):
 def test_runs_from_before_the_precision_settings_resume_with_jax_s_default_precision(tmp_path):
     run = str(old_run(tmp_path))
     old = tiny_config(None, resume=run, network_precision="default",
-                      env=config.EnvSettings(physics_precision="default"))
+                      env=EnvConfig(obs=config.TRAIN_OBS, physics_precision="default"))
     assert run_folder._prepare_run_dir(old, "ddpg") == tmp_path
     with pytest.raises(run_folder.RunDirError, match="env, network_precision differ .*"
                                                    "env.physics_precision: 'default' in the run, 'float32' given"):

@@ -6,16 +6,23 @@ import mujoco
 import numpy as np
 import pytest
 from brax.envs.base import Env, State
+from conftest import NUM_ENVS, Compiled
 
 from l2r_jax.envs import model as mdl
 from l2r_jax.envs.mjx_env import RunEnv
 from l2r_jax.envs.model import LEG_JOINTS, OBSERVED_BODIES
-from l2r_jax.envs.task import NO_OBSTACLE, observation, strength_scale
-from l2r_jax.envs.transform import (MIRROR_ACTION, MIRROR_PERMUTATIONS, OBS_LAYOUTS, RAW41_NAMES, TRANSFORMED57_NAMES,
-                               TRANSFORMED57_SLICES, mirror_action, mirror_observation, transformed_observation)
+from l2r_jax.envs.task import NO_OBSTACLE, OBS_LAYOUTS, observation, strength_scale
+from l2r_jax.envs.transform import (
+    MIRROR_ACTION,
+    MIRROR_PERMUTATIONS,
+    RAW41_NAMES,
+    TRANSFORMED57_NAMES,
+    TRANSFORMED57_SLICES,
+    mirror_action,
+    mirror_observation,
+    transformed_observation,
+)
 from l2r_jax.envs.wrappers import FrameSkip, SurvivalShaping, TransformedObservation, make_env, survival_shaped
-
-from conftest import NUM_ENVS, Compiled
 
 HALF = NUM_ENVS // 2
 MOVING = ("head", "torso", "toes_l", "toes_r", "talus_l", "talus_r")  # bodies with a velocity entry
@@ -271,11 +278,11 @@ def test_the_model_is_mirror_symmetric_but_for_the_ankle_ranges_and_the_2017_str
     ids = lambda kind, names: [mujoco.mj_name2id(m, kind, n) for n in names]
     body = mujoco.mjtObj.mjOBJ_BODY
     r = ids(body, ["femur_r", "tibia_r", "talus_r", "calcn_r", "toes_r"])
-    l = ids(body, ["femur_l", "tibia_l", "talus_l", "calcn_l", "toes_l"])
+    left = ids(body, ["femur_l", "tibia_l", "talus_l", "calcn_l", "toes_l"])
     flip = np.array([1, 1, -1])
-    np.testing.assert_array_equal(m.body_mass[r], m.body_mass[l])
-    np.testing.assert_array_equal(m.body_pos[r], m.body_pos[l] * flip)
-    np.testing.assert_array_equal(m.body_ipos[r], m.body_ipos[l] * flip)
+    np.testing.assert_array_equal(m.body_mass[r], m.body_mass[left])
+    np.testing.assert_array_equal(m.body_pos[r], m.body_pos[left] * flip)
+    np.testing.assert_array_equal(m.body_ipos[r], m.body_ipos[left] * flip)
     feet_r, feet_l = ids(mujoco.mjtObj.mjOBJ_GEOM, ["r_heel", "r_toe"]), ids(mujoco.mjtObj.mjOBJ_GEOM, ["l_heel", "l_toe"])
     np.testing.assert_array_equal(m.geom_pos[feet_r], m.geom_pos[feet_l] * flip)
     np.testing.assert_array_equal(m.geom_size[feet_r], m.geom_size[feet_l])
@@ -401,7 +408,7 @@ def test_survival_shaped_wraps_only_when_a_bonus_or_penalty_is_set():
 def test_make_env_composes_the_wrappers_and_names_the_valid_observations():
     with pytest.raises(ValueError, match="'raw41', 'transformed57'.*'pixels'"):
         make_env(obs="pixels")
-    env = make_env("transformed57", frame_skip=2, difficulty=1)
+    env = make_env(obs="transformed57", frame_skip=2, difficulty=1)
     assert isinstance(env, FrameSkip) and isinstance(env.env, TransformedObservation)
     assert isinstance(env.unwrapped, RunEnv) and env.unwrapped.config.difficulty == 1
     assert (env.observation_size, env.dt) == (57, pytest.approx(0.02))

@@ -15,7 +15,7 @@ the sum of their mean squared errors and the actor ascends Q_1.
 
 Presets: ``PRESETS["ddpg_report"]`` is the report's (actor [32, 32, 32], critic [64, 64, 64],
 gamma 0.995, replay 100k, batch 100, lr 1e-3, OU theta 0.15 / mu 0 / sigma 0.2);
-``PRESETS["ddpg"]`` is tuned for thousands of envs (README, Training).
+``PRESETS["ddpg"]`` is tuned for thousands of envs (docs/training.md, Presets).
 """
 
 from __future__ import annotations
@@ -29,7 +29,7 @@ from flax import struct
 
 from l2r_jax.agents import parallel
 from l2r_jax.agents.networks import MLP, Critic
-from l2r_jax.agents.offpolicy import OffPolicyConfig
+from l2r_jax.agents.offpolicy import THOUSANDS_OF_ENVS, OffPolicyConfig
 from l2r_jax.agents.replay import Transition
 
 
@@ -57,10 +57,8 @@ class DDPGConfig(OffPolicyConfig):
 
 PRESETS = {
     "ddpg_report": DDPGConfig(),
-    "ddpg": DDPGConfig(
-        actor_hidden=(256, 256), critic_hidden=(256, 256), gamma=0.99, replay_size=1_000_000, batch_size=1024,
-        updates_per_step=16, learning_starts=10_000, actor_lr=3e-4, critic_lr=3e-4, tau=5e-3, reward_scale=10.0,
-        normalize_obs=True, layer_norm=True, mirror=True),
+    "ddpg": DDPGConfig(actor_hidden=(256, 256), critic_hidden=(256, 256), actor_lr=3e-4, critic_lr=3e-4,
+                       **THOUSANDS_OF_ENVS),
 }
 
 

@@ -32,7 +32,7 @@ from flax import struct
 
 from l2r_jax.agents import parallel
 from l2r_jax.agents.networks import MLP
-from l2r_jax.agents.offpolicy import OffPolicyConfig
+from l2r_jax.agents.offpolicy import THOUSANDS_OF_ENVS, OffPolicyConfig
 from l2r_jax.agents.replay import Transition
 
 
@@ -58,10 +58,8 @@ class NAFConfig(OffPolicyConfig):
 
 PRESETS = {
     "naf_report": NAFConfig(),
-    "naf": NAFConfig(
-        value_hidden=(256, 256), action_hidden=(256, 256), l_hidden=(256, 256), gamma=0.99, replay_size=1_000_000,
-        batch_size=1024, updates_per_step=16, learning_starts=10_000, lr=3e-4, tau=5e-3, reward_scale=10.0,
-        normalize_obs=True, layer_norm=True, mirror=True),
+    "naf": NAFConfig(value_hidden=(256, 256), action_hidden=(256, 256), l_hidden=(256, 256), lr=3e-4,
+                     **THOUSANDS_OF_ENVS),
 }
 
 

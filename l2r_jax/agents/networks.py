@@ -7,13 +7,15 @@ hidden Dense are ``norm_0 .. norm_{n-1}`` (scale, bias; epsilon ``LAYER_NORM_EPS
 
 from __future__ import annotations
 
-from typing import Sequence
+from collections.abc import Sequence
 
 import flax.linen as nn
 import jax.numpy as jnp
 
-LAYER_NORM_EPS = 1e-6  # flax's default
-ACTIVATIONS = {"relu": nn.relu, "tanh": nn.tanh, "swish": nn.swish}
+from l2r_jax.policy import ACTIVATIONS as POLICY_ACTIVATIONS
+from l2r_jax.policy import LAYER_NORM_EPS
+
+ACTIVATIONS = {name: getattr(nn, name) for name in POLICY_ACTIVATIONS}  # those a policy file can run
 OUTPUTS = {"linear": lambda x: x, "sigmoid": nn.sigmoid}
 
 

@@ -97,6 +97,12 @@ class OffPolicyState:
     env_steps: jax.Array  # int32, env steps of all envs so far (= transitions collected)
 
 
+# The settings the ``ddpg`` and ``naf`` presets share, tuned for thousands of envs (docs/training.md);
+# tau and layer_norm are each algorithm's own fields of the same meaning.
+THOUSANDS_OF_ENVS = dict(gamma=0.99, replay_size=1_000_000, batch_size=1024, updates_per_step=16, learning_starts=10_000,
+                         tau=5e-3, reward_scale=10.0, normalize_obs=True, layer_norm=True, mirror=True)
+
+
 def _mirror(batch: replay.Transition, obs_layout: str) -> replay.Transition:
     return batch.replace(obs=mirror_observation(jnp, batch.obs, obs_layout),
                          action=mirror_action(jnp, batch.action),
@@ -149,6 +155,18 @@ def init_stacked(cfg: OffPolicyConfig, env: Env, agent: Agent, num_envs: int, ke
 def normalized(cfg: OffPolicyConfig, normalizer: norm_lib.Normalizer, obs: jax.Array) -> jax.Array:
     """What the networks see: ``obs`` normalized when ``cfg.normalize_obs``, else as is."""
     return norm_lib.apply(normalizer if cfg.normalize_obs else None, obs)
+
+
+def policy_network(cfg: OffPolicyConfig, agent: Agent, agent_state, normalizer: norm_lib.Normalizer) -> dict:
+    """DDPG's or NAF's policy as ``l2r_jax.policy.save_policy``'s network arguments: the actor MLP
+    (relu, sigmoid output, its layer norms) and the observation normalizer (none without
+    ``cfg.normalize_obs``)."""
+    from l2r_jax.policy import flax_mlp_layers
+
+    layers, norms = flax_mlp_layers(jax.device_get(agent.policy_params(agent_state)))
+    mean, std = (np.asarray(normalizer.mean), np.asarray(normalizer.std)) if cfg.normalize_obs else (None, None)
+    return {"layers": layers, "layer_norms": norms, "activation": "relu", "output": "sigmoid", "obs_mean": mean,
+            "obs_std": std}
 
 
 def ou_sigma(cfg: OffPolicyConfig, num_envs: int) -> jax.Array:

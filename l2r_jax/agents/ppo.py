@@ -37,18 +37,19 @@ from __future__ import annotations
 import dataclasses
 import functools
 import math
-from typing import Any, Callable
+from collections.abc import Callable
+from typing import Any
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 from brax.envs.base import Env, State, Wrapper
 
+from l2r_jax.agents.networks import ACTIVATIONS
 from l2r_jax.checks import check_finite_floats
 from l2r_jax.compat import install_jax_shims_for_brax
 from l2r_jax.envs.wrappers import SurvivalShapingSettings, survival_shaped
 
-ACTIVATIONS = ("swish", "relu", "tanh")  # those l2r_jax.policy runs; brax's default is swish
 _STATS = ("episode_metrics", "episode_done")
 LOSSES = ("policy_loss", "v_loss", "entropy_loss", "total_loss", "kl_mean")  # brax's, as train/<name> metrics
 
@@ -94,8 +95,8 @@ class PPOConfig(SurvivalShapingSettings):
             if not sizes or min(sizes) < 1:
                 raise ValueError(f"algo.{name} must be a non-empty list of positive sizes, got {sizes}")
             object.__setattr__(self, name, tuple(sizes))  # Hydra/OmegaConf hands lists: configs compare equal
-        if self.activation not in ACTIVATIONS:
-            raise ValueError(f"algo.activation must be one of {list(ACTIVATIONS)}, got {self.activation!r}")
+        if self.activation not in ACTIVATIONS:  # those a policy file can run; brax's default is swish
+            raise ValueError(f"algo.activation must be one of {sorted(ACTIVATIONS)}, got {self.activation!r}")
         if not 0.0 < self.gamma <= 1.0:
             raise ValueError(f"algo.gamma must be in (0, 1], got {self.gamma}")
         if not 0.0 <= self.gae_lambda <= 1.0:
@@ -152,16 +153,16 @@ PRESETS = {
     # for 16,384 envs add algo.batch_size=1024): MuJoCo Playground's locomotion PPO (unroll 20,
     # 4 epochs, Adam 3e-4, grad clip 1, obs normalization, 4 x 128 policy, 5 x 256 value, swish)
     # with gamma 0.99 (0.97 there: 10 ms steps want a longer horizon) and reward scale 10
-    # (per-step progress is ~1 cm), as our DDPG; then, from CPU runs (README, Training): a
+    # (per-step progress is ~1 cm), as our DDPG; then, from CPU runs (docs/training.md): a
     # normalizer warm-up of 100 steps per env (without it the first updates' KL reached 744 and
     # the value loss 1e6), an alive bonus of 0.02 m per step (without it PPO learns to dive:
     # +0.2 m in 60 steps) and no entropy bonus (1e-2 there). Updates of 81,920 env steps (16
     # minibatches of 256 sequences): Playground's 512 x 32 (327,680) did not learn in 10.9M env
     # steps (32 updates) at 4,096 envs on an H200; at 81,920, alone on one H100, it passed 10 m in
     # 1000-step test episodes after 301 s of training (26.8 m at 24.5M env steps, 46.3 m at 52.6M;
-    # seed 0; README, "PPO on one GPU"). With algo.batch_size=64 algo.num_minibatches=4
+    # seed 0; benchmarks/results/2026-12-23_h100_ppo_preset). With algo.batch_size=64 algo.num_minibatches=4
     # (updates of 5,120 env steps) at 256 envs it passed 10 m in 1000-step test episodes after
-    # 261-549 s of training on one H100 (seeds 0-3; README).
+    # 261-549 s of training on one H100 (seeds 0-3; docs/training.md, Results).
     "ppo": PPOConfig(
         policy_hidden=(128, 128, 128, 128), value_hidden=(256, 256, 256, 256, 256), activation="swish",
         gamma=0.99, gae_lambda=0.95, learning_rate=3e-4, entropy_cost=0.0, clipping_epsilon=0.2, unroll_length=20,
@@ -216,16 +217,14 @@ def wrap_for_brax(env: Env, episode_length: int | None = None, action_repeat: in
 def network_factory(cfg: PPOConfig) -> Callable:
     """Brax's ``make_ppo_networks`` with ``cfg``'s sizes and activation (tanh-normal policy)."""
     from brax.training.agents.ppo import networks as ppo_networks
-    from flax import linen
 
     return functools.partial(ppo_networks.make_ppo_networks, policy_hidden_layer_sizes=tuple(cfg.policy_hidden),
-                             value_hidden_layer_sizes=tuple(cfg.value_hidden),
-                             activation=getattr(linen, cfg.activation))
+                             value_hidden_layer_sizes=tuple(cfg.value_hidden), activation=ACTIVATIONS[cfg.activation])
 
 
 def init_params(cfg: PPOConfig, obs_size: int, action_size: int = 18, key: jax.Array | None = None) -> tuple:
     """(normalizer, policy, value) as brax's ``ppo.train`` initializes them: the structure of
-    ``PPOResult.params`` (``jax.eval_shape`` of this is a checkpoint's template)."""
+    ``train_ppo``'s params (``jax.eval_shape`` of this is a checkpoint's template)."""
     from brax.training.acme import running_statistics
 
     key = jax.random.PRNGKey(0) if key is None else key
@@ -288,28 +287,6 @@ def warmup_params(env: Env, cfg: PPOConfig, num_envs: int, key: jax.Array) -> tu
 
 # -- training ----------------------------------------------------------------------------------
 
-@dataclasses.dataclass(frozen=True)
-class PPOResult:
-    """What ``train_ppo`` returns. ``params`` is brax's (normalizer ``RunningStatisticsState``,
-    policy params, value params), ``restore_params`` of a later ``train_ppo``; ``make_policy``
-    brax's inference factory (``make_policy(params, deterministic)``); ``network_factory`` the
-    ``make_ppo_networks`` partial that built the networks."""
-
-    params: tuple
-    make_policy: Callable
-    network_factory: Callable
-    env_steps: int
-    metrics: dict[str, float]  # the last progress_fn metrics
-
-    @property
-    def normalizer(self):
-        return self.params[0]
-
-    @property
-    def policy(self):
-        return self.params[1]
-
-
 class _Stop(Exception):
     """Raised out of brax's loop when progress_fn asks to stop."""
 
@@ -323,14 +300,16 @@ def _frame_skip(env: Env) -> int:
 def train_ppo(env: Env, eval_env: Env | None, cfg: PPOConfig, *, num_envs: int, total_steps: int, seed: int = 0,
               num_epochs: int = 1, progress_fn: Callable[[int, dict, tuple], Any] | None = None,
               num_eval_envs: int = 16, restore_params: tuple | None = None, max_devices: int | None = None,
-              log_training_metrics: bool = True) -> PPOResult:
+              log_training_metrics: bool = True) -> tuple:
     """Train with brax's PPO on ``env`` (a single-env ``RunEnv`` or ``make_env`` env with
-    auto-reset; brax vmaps it over ``num_envs``) for at least ``total_steps`` env steps.
+    auto-reset; brax vmaps it over ``num_envs``) for at least ``total_steps`` env steps; returns
+    brax's params (observation normalizer ``RunningStatisticsState``, policy params, value params)
+    as they stand at the end, or where ``progress_fn`` stopped training.
 
     The steps are split into ``num_epochs`` jitted brax epochs of whole updates (brax rounds
     up: ``num_epochs * ceil(total_steps / (num_epochs * cfg.steps_per_update))`` updates).
-    After each, ``progress_fn(env_steps, metrics, params)`` is called with params as
-    ``PPOResult.params``; if it returns a true value training stops there. ``metrics``:
+    After each, ``progress_fn(env_steps, metrics, params)`` is called with params as those
+    returned; if it returns a true value training stops there. ``metrics``:
 
     - ``perf/env_steps_per_s`` (of that epoch; the first one's includes compiling) and ``train/<loss>`` (brax's ``training/*``
       means over the epoch: ``policy_loss``, ``v_loss``, ``entropy_loss``, ``total_loss``, ...);
@@ -347,7 +326,7 @@ def train_ppo(env: Env, eval_env: Env | None, cfg: PPOConfig, *, num_envs: int, 
     normalizer (``warmup_params``); those ``cfg.warmup_steps(num_envs)`` env steps count in
     ``env_steps`` and in the steps passed to ``progress_fn``, and the updates fill the rest of
     ``total_steps`` (``cfg.planned_steps``).
-    ``restore_params`` (a ``PPOResult.params``) starts from those networks and normalizer
+    ``restore_params`` (params as returned) starts from those networks and normalizer
     (its count included). Brax restores nothing else: Adam's moments start afresh, envs are
     reset, the keys come from ``seed`` again and the step count starts at 0; a continued run
     is a warm start, not an exact resume (pass another seed).
@@ -360,9 +339,9 @@ def train_ppo(env: Env, eval_env: Env | None, cfg: PPOConfig, *, num_envs: int, 
                         ("num_eval_envs", num_eval_envs)):
         if not isinstance(value, (int, np.integer)) or value < 1:
             raise ValueError(f"{name} must be an int >= 1, got {value!r}")
-    if not env.config.auto_reset:
+    if not env.auto_reset:
         raise ValueError("train_ppo needs an env with auto_reset=True (RunEnv's default)")
-    if eval_env is not None and eval_env.config.auto_reset:
+    if eval_env is not None and eval_env.auto_reset:
         raise ValueError("train_ppo's eval_env needs auto_reset=False (brax's evaluator reads info['steps'] "
                          "at the last step)")
     cfg.check_num_envs(num_envs)
@@ -377,10 +356,10 @@ def train_ppo(env: Env, eval_env: Env | None, cfg: PPOConfig, *, num_envs: int, 
     warmup = cfg.warmup_steps(num_envs, restoring=restore_params is not None)
     if warmup:
         restore_params = warmup_params(env, cfg, num_envs, jax.random.fold_in(jax.random.PRNGKey(seed), 1))
-    state = {"params": None, "episode": {}, "metrics": {}, "steps": 0}
+    state = {"params": None, "episode": {}}
 
     def on_params(step, make_policy, params):
-        state["params"], state["steps"] = params, warmup + int(step)
+        state["params"] = params
 
     def on_progress(step, metrics):
         if any(k.startswith("episode/") for k in metrics):  # brax's logger, from inside the jitted epoch
@@ -404,7 +383,6 @@ def train_ppo(env: Env, eval_env: Env | None, cfg: PPOConfig, *, num_envs: int, 
             out["eval/distance_m"] = float(metrics["eval/episode_reward/progress"])
             out["eval/steps"] = float(metrics["eval/avg_episode_length"])  # RunEnv's info["steps"]: control steps
             out["eval/episode_reward"] = float(metrics["eval/episode_reward"])
-        state["metrics"] = out
         if progress_fn is not None and progress_fn(warmup + int(step), out, state["params"]):
             raise _Stop
 
@@ -423,26 +401,22 @@ def train_ppo(env: Env, eval_env: Env | None, cfg: PPOConfig, *, num_envs: int, 
         deterministic_eval=True, run_evals=eval_env is not None, log_training_metrics=log_training_metrics,
         progress_fn=on_progress, policy_params_fn=on_params, restore_params=restore_params)
     try:
-        make_policy, params, _ = brax_ppo.train(env, **kwargs)
-        steps = warmup + num_timesteps
+        return brax_ppo.train(env, **kwargs)[1]
     except _Stop:
-        make_policy, params, steps = make_inference(cfg, env.observation_size, env.action_size), state["params"], \
-            state["steps"]
-    return PPOResult(params=params, make_policy=make_policy, network_factory=factory, env_steps=steps,
-                     metrics=state["metrics"])
+        return state["params"]
 
 
 # -- export ------------------------------------------------------------------------------------
 
-def export_ppo_policy(path, params, cfg: PPOConfig, env_settings: dict, obs_layout: str, info: dict | None = None):
-    """Write ``params`` ((normalizer, policy[, value]), e.g. ``PPOResult.params``) as an
-    ``l2r_jax.policy`` file: the policy MLP, output "tanh01" ((tanh(loc) + 1) / 2, brax's
-    deterministic action mapped to [0, 1]), ``cfg.activation``, and brax's running mean/std
-    (zeros and ones without ``cfg.normalize_obs``). From the parameters directly: brax 0.14.2's
+def policy_network(cfg: PPOConfig, params) -> dict:
+    """The policy of ``params`` ((normalizer, policy[, value]), brax's) as ``l2r_jax.policy.save_policy``'s
+    network arguments: the policy MLP, output "tanh01" ((tanh(loc) + 1) / 2, brax's deterministic
+    action mapped to [0, 1]), ``cfg.activation``, and brax's running mean/std (none without
+    ``cfg.normalize_obs``). From the parameters directly: brax 0.14.2's
     ``ppo.checkpoint.load_policy`` is broken and ``brax.io.model`` pickles."""
-    from l2r_jax.policy import brax_mlp_layers, save_policy
+    from l2r_jax.policy import brax_mlp_layers
 
     normalizer, policy = jax.device_get(tuple(params)[:2])
     mean, std = (np.asarray(normalizer.mean), np.asarray(normalizer.std)) if cfg.normalize_obs else (None, None)
-    save_policy(path, brax_mlp_layers(policy), algo="ppo", obs_layout=obs_layout, activation=cfg.activation,
-                output="tanh01", env=dict(env_settings), obs_mean=mean, obs_std=std, info=info)
+    return {"layers": brax_mlp_layers(policy), "activation": cfg.activation, "output": "tanh01", "obs_mean": mean,
+            "obs_std": std}

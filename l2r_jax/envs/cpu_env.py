@@ -19,12 +19,19 @@ import mujoco
 import numpy as np
 
 from l2r_jax.envs import model as mdl
-from l2r_jax.physics import step as opensim_physics
-from l2r_jax.names import MUSCLE_NAMES
 from l2r_jax.envs.obstacles import num_obstacles, obstacles_2017
-from l2r_jax.envs.task import (FALL_HEIGHT, LIGAMENT_PENALTY, NO_OBSTACLE, EnvConfig, collision_radii, fill_slots,
-                          strength_scale, substeps)
-
+from l2r_jax.envs.task import (
+    LIGAMENT_PENALTY,
+    NO_OBSTACLE,
+    EnvConfig,
+    collision_radii,
+    episode_end,
+    fill_slots,
+    strength_scale,
+    substeps,
+)
+from l2r_jax.names import MUSCLE_NAMES
+from l2r_jax.physics import step as opensim_physics
 
 _UNSTABLE = np.array([mujoco.mjtWarning.mjWARN_BADQPOS, mujoco.mjtWarning.mjWARN_BADQVEL,
                       mujoco.mjtWarning.mjWARN_BADQACC], dtype=int)
@@ -43,7 +50,7 @@ class CpuRunEnv:
     """``CpuRunEnv(difficulty=0, max_obstacles=3, quirks_2017=True, max_episode_steps=1000)``."""
 
     def __init__(self, config: EnvConfig | None = None, **overrides):
-        self.config = config = dataclasses.replace(config or EnvConfig(), **overrides)
+        self.config = config = dataclasses.replace(EnvConfig.of(config), **overrides)
         self.n_slots = num_obstacles(config.difficulty, config.max_obstacles)
         self.model = m = mdl.build(self.n_slots, config.model_path, config.solver_iterations, config.ls_iterations,
                                    config.physics, config.timestep)
@@ -74,12 +81,10 @@ class CpuRunEnv:
         self.strength = np.ones(2) if strength is None else np.asarray(strength, dtype=float).reshape(2)
         self._apply_course()
         self._ahead = [(x + r, [x, y, r]) for (x, y, r), on in zip(self.obstacles.tolist(), self.active.tolist()) if on]
-        m, d = self.model, self.data
-        mujoco.mj_resetDataKeyframe(m, d, 0)
-        d.mocap_pos[self.layout.obstacle_mocap] = np.c_[self.obstacles[:, :2], np.zeros(self.n_slots)]
-        if self.stepper is not None:
-            d.userdata[:] = self.stepper.physics.initial_userdata(self.strength_scale)
-        mujoco.mj_forward(m, d)
+        mocap_pos = np.zeros((self.model.nmocap, 3))
+        mocap_pos[self.layout.obstacle_mocap, :2] = self.obstacles[:, :2]
+        userdata = None if self.stepper is None else self.stepper.physics.initial_userdata(self.strength_scale)
+        mdl.at_rest(self.model, self.data, userdata=userdata, mocap_pos=mocap_pos)
         self.steps = 0
         self._obs = self._observe()
         return self._obs.copy()
@@ -166,11 +171,10 @@ class CpuRunEnv:
             rew = float(d.qpos[lay.qpos[1]] - x_before) - LIGAMENT_PENALTY * math.hypot(*self._ligaments(d))
         else:
             rew = 0.0
-        fell = self._obs[2] < FALL_HEIGHT
-        timeout = self.steps >= self.config.max_episode_steps
-        info = {"steps": self.steps, "truncation": bool(timeout and not fell and finite),
-                "nonfinite_actions": n_bad, "nonfinite_sim": not finite}
-        return self._obs.copy(), rew, bool(fell or timeout or not finite), info
+        fell, done, truncation = episode_end(np, self._obs[2], self.steps, self.config.max_episode_steps, finite)
+        info = {"steps": self.steps, "fell": bool(fell), "truncation": bool(truncation), "nonfinite_actions": n_bad,
+                "nonfinite_sim": not finite}
+        return self._obs.copy(), rew, bool(done), info
 
 
 def step_many(envs: list[CpuRunEnv], actions) -> list[tuple]:

@@ -13,7 +13,7 @@ jit- and vmap-able, over an immutable ``brax.envs.base.State``:
   ``nonfinite_sim`` (1 when the physics went non-finite and the episode was ended);
 - ``metrics``: ``reward/progress`` (m), ``reward/ligaments``, ``pelvis_x`` (m).
 
-With ``auto_reset`` (the default) an env whose episode ended starts a new one inside ``step``:
+With ``auto_reset=True`` (the default) an env whose episode ended starts a new one inside ``step``:
 the returned ``obs`` and ``pipeline_state`` are the new episode's, ``reward`` and ``done`` the
 finished step's. Auto-reset draws the new course from ``info["key"]``; to evaluate on given
 courses (``reset(key, obstacles, strength)``, e.g. the graded seeds) use ``auto_reset=False``.
@@ -25,18 +25,29 @@ import dataclasses
 
 import jax
 import jax.numpy as jnp
-import mujoco
 import numpy as np
 from brax.envs.base import Env, State
 from flax import struct
 from mujoco import mjx
 
 from l2r_jax.envs import model as mdl
-from l2r_jax.physics import step as opensim_physics
-from l2r_jax.names import MUSCLE_NAMES
 from l2r_jax.envs.obstacles import num_obstacles, sample_course
-from l2r_jax.envs.task import (CONTROL_DT, FALL_HEIGHT, MATMUL_PRECISIONS, OBS_SIZE, OBSTACLE_RADIUS_2017, EnvConfig,
-                          collision_radii, fill_slots, observation, reward, strength_scale, substeps)
+from l2r_jax.envs.task import (
+    CONTROL_DT,
+    MATMUL_PRECISIONS,
+    OBS_SIZE,
+    OBSTACLE_RADIUS_2017,
+    EnvConfig,
+    collision_radii,
+    episode_end,
+    fill_slots,
+    observation,
+    reward,
+    strength_scale,
+    substeps,
+)
+from l2r_jax.names import MUSCLE_NAMES
+from l2r_jax.physics import step as opensim_physics
 
 
 @struct.dataclass
@@ -49,11 +60,14 @@ class Course:
 
 
 class RunEnv(Env):
-    """``RunEnv(difficulty=0, max_obstacles=3, quirks_2017=True, ...)``; see ``EnvConfig``."""
+    """``RunEnv(config=None, auto_reset=True, **settings)``: ``config`` (an ``EnvConfig``, default
+    the graded round 1) with ``settings`` (its fields, e.g. ``difficulty=2``) replaced. The
+    observation is always raw41 and each step one control step: ``wrappers.make_env`` applies
+    ``config.obs`` and ``config.frame_skip``."""
 
-    def __init__(self, config: EnvConfig | None = None, **overrides):
-        config = dataclasses.replace(config or EnvConfig(), **overrides)
-        self.config = config
+    def __init__(self, config: EnvConfig | None = None, *, auto_reset: bool = True, **settings):
+        config = dataclasses.replace(EnvConfig.of(config), **settings)
+        self.config, self.auto_reset = config, auto_reset
         self.n_slots = num_obstacles(config.difficulty, config.max_obstacles)
         m = mdl.build(self.n_slots, config.model_path, config.solver_iterations, config.ls_iterations,
                       config.physics, config.timestep)
@@ -62,11 +76,8 @@ class RunEnv(Env):
         self.n_substeps = substeps(m.opt.timestep)
         self.mjx_model = mjx.put_model(m)
         self.physics = opensim_physics.Physics.from_model(m) if config.physics == "opensim" else None
-        d = mujoco.MjData(m)
-        mujoco.mj_resetDataKeyframe(m, d, 0)
-        if self.physics is not None:
-            d.userdata[:] = self.physics.initial_userdata(np.zeros(len(MUSCLE_NAMES)))  # impulse: _reset adds it
-        mujoco.mj_forward(m, d)
+        userdata = None if self.physics is None else self.physics.initial_userdata(np.zeros(len(MUSCLE_NAMES)))
+        d = mdl.at_rest(m, userdata=userdata)  # the muscles' start impulse: _reset adds it
         self._data0 = mjx.put_data(m, d)
         self._lig_params = jnp.asarray(self.layout.ligament_params)
 
@@ -112,7 +123,8 @@ class RunEnv(Env):
         data = self._place_obstacles(self._data0, course)
         if self.physics is not None:
             impulse = self._strength_scale(course) @ self.physics.reset_impulse
-            data = data.replace(userdata=data.userdata.at[opensim_physics.PENDING_IMPULSE].set(impulse.astype(data.userdata.dtype)))
+            userdata = data.userdata.at[opensim_physics.PENDING_IMPULSE].set(impulse.astype(data.userdata.dtype))
+            data = data.replace(userdata=userdata)
         obs = self._observe(data, course)
         zero = jnp.zeros((), jnp.float32)
         info = {
@@ -238,12 +250,10 @@ class RunEnv(Env):
         rew, penalty = reward(jnp, progress, self.ligament_torques(data))
         rew = jnp.where(finite, rew, 0.0)
         steps = info["steps"] + 1
-        fell = data.qpos[lay.qpos[2]] < FALL_HEIGHT
-        timeout = steps >= self.config.max_episode_steps
-        done = fell | timeout | ~finite
+        _, done, truncation = episode_end(jnp, data.qpos[lay.qpos[2]], steps, self.config.max_episode_steps, finite)
         new_info = {
             **info, "steps": steps, "terminal_obs": obs,
-            "truncation": (timeout & ~fell & finite).astype(jnp.float32),
+            "truncation": truncation.astype(jnp.float32),
             "nonfinite_actions": jnp.sum(bad).astype(jnp.int32),
             "nonfinite_sim": (~finite).astype(jnp.float32),
         }
@@ -251,7 +261,7 @@ class RunEnv(Env):
         metrics = {"reward/progress": f32(jnp.where(finite, progress, 0.0)), "reward/ligaments": f32(-penalty),
                    "pelvis_x": data.qpos[lay.qpos[1]]}
         stepped = State(data, obs, rew.astype(jnp.float32), done.astype(jnp.float32), metrics, new_info)
-        if not self.config.auto_reset:
+        if not self.auto_reset:
             return stepped
         fresh = self.reset(info["key"])
         fresh_info = {**fresh.info, **{k: new_info[k] for k in ("terminal_obs", "truncation", "nonfinite_actions",

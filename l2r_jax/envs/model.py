@@ -14,11 +14,11 @@ from pathlib import Path
 import mujoco
 import numpy as np
 
+from l2r_jax.envs.task import OBSTACLE_MASS, OBSTACLE_RADIUS_2017, PARKED_OBSTACLE, PHYSICS
 from l2r_jax.mjcf import custom_numeric
 from l2r_jax.names import FOOT_SPHERES, LEG_JOINTS, MUSCLE_NAMES
 from l2r_jax.physics import contact
 from l2r_jax.physics import step as opensim_physics
-from l2r_jax.envs.task import OBSTACLE_MASS, OBSTACLE_RADIUS_2017, PARKED_OBSTACLE, PHYSICS
 
 MODEL_PATH = Path(__file__).resolve().parents[2] / "models" / "gait9dof18musc.xml"  # install with pip -e
 
@@ -99,6 +99,20 @@ def build(max_obstacles: int = 0, model_path: str | Path | None = None, solver_i
     if ls_iterations is not None:
         m.opt.ls_iterations = ls_iterations
     return m
+
+
+def at_rest(m: mujoco.MjModel, d: mujoco.MjData | None = None, *, userdata=None, mocap_pos=None) -> mujoco.MjData:
+    """``d`` (a new MjData if None) at the start of an episode: keyframe 0 (the 2017 initial pose,
+    zero velocity), then ``userdata`` (the OpenSim-like physics' muscle state) and ``mocap_pos``
+    ((nmocap, 3) m: the obstacles) where given, forward-computed (positions, contacts, forces)."""
+    d = mujoco.MjData(m) if d is None else d
+    mujoco.mj_resetDataKeyframe(m, d, 0)
+    if userdata is not None:
+        d.userdata[:] = userdata
+    if mocap_pos is not None:
+        d.mocap_pos[:] = mocap_pos
+    mujoco.mj_forward(m, d)
+    return d
 
 
 def layout(m: mujoco.MjModel) -> Layout:

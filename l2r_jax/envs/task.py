@@ -28,55 +28,96 @@ def check_matmul_precision(name: str, value) -> None:
         raise ValueError(f"{name} must be one of {sorted(MATMUL_PRECISIONS)}, got {value!r}")
 
 
+OBS_LAYOUTS = {"raw41": OBS_SIZE, "transformed57": 57}  # observation layout -> size (l2r_jax.envs.transform)
+# Settings that runs and policy files made before them do not record, at the values they had then.
+ENV_CONFIG_BEFORE = {"physics_precision": "default", "physics": "mujoco"}
+
+
 @dataclasses.dataclass(frozen=True)
 class EnvConfig:
-    """Settings of ``RunEnv``; defaults are the graded environment's round 1."""
+    """The settings of an environment: ``RunEnv``'s, ``CpuRunEnv``'s, training's ``env.*`` keys, a
+    policy file's ``meta["env"]``, the CPU runner's and the Gymnasium env's. Defaults are the
+    graded environment's round 1. Raises ValueError naming the first bad setting."""
 
     difficulty: int = 0  # 0: flat; 1: 3 obstacles; 2: obstacles and random psoas strength
     max_obstacles: int = 3  # round 2 of the challenge used 10 (at difficulty 2)
-    quirks_2017: bool = True  # reproduce the graded environment's two quirks (README)
-    max_episode_steps: int = 1000
-    auto_reset: bool = True
-    solver_iterations: int | None = None  # override the MJCF's constraint solver iterations
-    ls_iterations: int | None = None  # override the MJCF's line-search iterations
-    model_path: str | None = None  # MJCF; default: models/gait9dof18musc.xml
-    # MJX only: matrix products of the physics and observation in "float32" (exact), or JAX's
-    # "default" (TensorFloat32 on recent NVIDIA GPUs, e.g. H100: 10-bit mantissas; README, Fidelity)
-    physics_precision: str = "float32"
-    # "opensim": OpenSim's Thelen muscles and Hunt-Crossley contact on MuJoCo's skeleton (l2r_jax.physics.step);
-    # "mujoco": MuJoCo's own rigid-tendon muscles and soft contacts (the physics before 2026-12-24)
+    quirks_2017: bool = True  # reproduce the graded environment's two quirks (docs/environment.md)
+    max_episode_steps: int = 1000  # control steps of 10 ms
+    # the agent's observation: "raw41" (the graded 41 values) or "transformed57" (l2r_jax.envs.transform);
+    # RunEnv and CpuRunEnv always give raw41, wrappers.make_env and the CPU runner apply the layout
+    obs: str = "raw41"
+    frame_skip: int = 1  # control steps per action (wrappers.FrameSkip, the CPU runner)
+    # "opensim": OpenSim's Thelen muscles and Hunt-Crossley contact on MuJoCo's skeleton (l2r_jax.physics);
+    # "mujoco": MuJoCo's own rigid-tendon muscles and soft contacts (docs/physics.md)
     physics: str = "opensim"
+    # MJX only: matrix products of the physics and observation in "float32" (exact), or JAX's
+    # "default" (TensorFloat32 on recent NVIDIA GPUs, e.g. H100: 10-bit mantissas)
+    physics_precision: str = "float32"
     # physics step (s), a divisor of the 10 ms control step; None: the physics' own (opensim: 2.5 ms,
     # l2r_jax.physics.step.TIMESTEP; mujoco: the MJCF's 1.25 ms)
     timestep: float | None = None
+    solver_iterations: int | None = None  # override the MJCF's constraint solver iterations
+    ls_iterations: int | None = None  # override the MJCF's line-search iterations
+    model_path: str | None = None  # MJCF; default: models/gait9dof18musc.xml
 
     def __post_init__(self):
-        if self.difficulty not in (0, 1, 2):
-            raise ValueError(f"difficulty must be 0, 1 or 2, got {self.difficulty!r}")
-        if not isinstance(self.max_obstacles, int) or not 0 <= self.max_obstacles <= 20:
-            raise ValueError(f"max_obstacles must be an int in [0, 20], got {self.max_obstacles!r}")
-        if not isinstance(self.max_episode_steps, int) or self.max_episode_steps < 1:
-            raise ValueError(f"max_episode_steps must be a positive int, got {self.max_episode_steps!r}")
-        for name in ("solver_iterations", "ls_iterations"):
-            v = getattr(self, name)
-            if v is not None and (not isinstance(v, int) or v < 1):
-                raise ValueError(f"{name} must be a positive int or None, got {v!r}")
-        check_matmul_precision("physics_precision", self.physics_precision)
+        if self.difficulty not in (0, 1, 2) or type(self.difficulty) is not int:
+            raise ValueError(f"env.difficulty must be 0, 1 or 2, got {self.difficulty!r}")
+        if type(self.max_obstacles) is not int or not 0 <= self.max_obstacles <= 20:
+            raise ValueError(f"env.max_obstacles must be an int in [0, 20], got {self.max_obstacles!r}")
+        if type(self.quirks_2017) is not bool:
+            raise ValueError(f"env.quirks_2017 must be a bool, got {self.quirks_2017!r}")
+        if type(self.max_episode_steps) is not int or self.max_episode_steps < 1:
+            raise ValueError(f"env.max_episode_steps must be a positive int, got {self.max_episode_steps!r}")
+        if self.obs not in OBS_LAYOUTS:
+            raise ValueError(f"env.obs must be one of {sorted(OBS_LAYOUTS)}, got {self.obs!r}")
+        check_frame_skip(self.frame_skip)
         if self.physics not in PHYSICS:
-            raise ValueError(f"physics must be one of {PHYSICS}, got {self.physics!r}")
+            raise ValueError(f"env.physics must be one of {PHYSICS}, got {self.physics!r}")
+        check_matmul_precision("env.physics_precision", self.physics_precision)
         if self.timestep is not None:
             substeps(self.timestep)
+        for name in ("solver_iterations", "ls_iterations"):
+            v = getattr(self, name)
+            if v is not None and (type(v) is not int or v < 1):
+                raise ValueError(f"env.{name} must be a positive int or None, got {v!r}")
         if self.model_path is not None and not Path(self.model_path).is_file():
-            raise ValueError(f"model_path {self.model_path!r} is not a file")
+            raise ValueError(f"env.model_path {self.model_path!r} is not a file")
+
+    @classmethod
+    def of(cls, config: EnvConfig | None) -> EnvConfig:
+        """``config``, or the defaults for None; TypeError naming anything else (e.g. a layout name)."""
+        if config is None:
+            return cls()
+        if not isinstance(config, cls):
+            raise TypeError(f"config must be an EnvConfig or None, got {config!r} (settings go as keywords: obs=...)")
+        return config
+
+    @classmethod
+    def from_saved(cls, saved: dict) -> EnvConfig:
+        """The config of a saved settings dict (a policy file's ``meta["env"]``, a run's
+        ``config.json`` ``env``), with ``ENV_CONFIG_BEFORE`` for what older ones do not record.
+        Raises ValueError naming unknown or bad settings."""
+        known = {f.name for f in dataclasses.fields(cls)}
+        if unknown := sorted(set(saved) - known):
+            raise ValueError(f"unknown env settings {unknown}; known: {sorted(known)}")
+        return cls(**{**ENV_CONFIG_BEFORE, **saved})
+
+
+def check_frame_skip(k, name: str = "env.frame_skip") -> int:
+    """``k`` if it is a frame skip (an int >= 1: control steps per action), else ValueError naming ``name``."""
+    if type(k) is not int or k < 1:
+        raise ValueError(f"{name} must be an int >= 1, got {k!r}")
+    return k
 
 
 def substeps(timestep) -> int:
     """Physics steps per control step; ValueError unless ``timestep`` (s) divides CONTROL_DT."""
     if not isinstance(timestep, (int, float)) or isinstance(timestep, bool) or not 0 < timestep <= CONTROL_DT:
-        raise ValueError(f"timestep must be a number of seconds in (0, {CONTROL_DT}], got {timestep!r}")
+        raise ValueError(f"env.timestep must be a number of seconds in (0, {CONTROL_DT}], got {timestep!r}")
     n = round(CONTROL_DT / timestep)
     if abs(n * timestep - CONTROL_DT) > 1e-9:
-        raise ValueError(f"timestep {timestep} s does not divide the control step {CONTROL_DT} s")
+        raise ValueError(f"env.timestep {timestep} s does not divide the control step {CONTROL_DT} s")
     return n
 
 
@@ -103,6 +144,18 @@ def observation(xp, qpos, qvel, xpos, com, com_vel, course_obstacles, course_act
         q[:3], qd[:3], q[3:], qd[3:], com[:2], com_vel[:2], bodies,
         xp.asarray(strength, dtype=qpos.dtype), nxt,
     ]).astype(qpos.dtype)
+
+
+def episode_end(xp, pelvis_y, steps, max_episode_steps, finite):
+    """(fell, done, truncation) after a control step: the episode ends when the pelvis is below
+    FALL_HEIGHT (``pelvis_y``, m), after ``max_episode_steps`` control steps (``steps``), or when
+    the physics went non-finite (``finite`` false); ``truncation``: the step limit, not a fall or
+    the physics, ended it. Booleans of ``xp`` (numpy or jax.numpy)."""
+    fell = pelvis_y < FALL_HEIGHT
+    timeout = steps >= max_episode_steps
+    done = xp.logical_or(xp.logical_or(fell, timeout), xp.logical_not(finite))
+    truncation = xp.logical_and(xp.logical_and(timeout, xp.logical_not(fell)), finite)
+    return fell, done, truncation
 
 
 def reward(xp, progress, ligament_torques):

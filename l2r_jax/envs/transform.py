@@ -35,8 +35,8 @@ from __future__ import annotations
 import numpy as np
 
 from l2r_jax.envs.model import LEG_JOINTS, OBSERVED_BODIES, PELVIS
-from l2r_jax.names import MUSCLE_NAMES
 from l2r_jax.envs.task import CONTROL_DT, NO_OBSTACLE, OBS_SIZE
+from l2r_jax.names import MUSCLE_NAMES
 
 N_OBSTACLES_AHEAD = 3
 _SPEEDS = tuple(f"{n}_speed" for n in PELVIS + LEG_JOINTS)
@@ -57,7 +57,6 @@ TRANSFORMED57_NAMES = (
     "strength_l", "strength_r",
     *(f"obstacle{i}_{c}" for i in range(N_OBSTACLES_AHEAD) for c in ("x_rel", "y", "radius")),
 )
-OBS_LAYOUTS = {"raw41": len(RAW41_NAMES), "transformed57": len(TRANSFORMED57_NAMES)}
 TRANSFORMED57_SLICES = {  # the blocks of the table above
     "pelvis": slice(0, 5), "joint_angles": slice(5, 11), "joint_speeds": slice(11, 17), "com": slice(17, 21),
     "body_positions": slice(21, 34), "body_velocities": slice(34, 46), "strengths": slice(46, 48),

@@ -1,7 +1,7 @@
 """Brax ``Env`` wrappers of ``RunEnv``: the transformed57 observation, frame skipping and a
 training-only reward shaping for survival.
 
-    env = make_env(obs="transformed57", frame_skip=4, difficulty=2, max_obstacles=10)
+    env = make_env(obs="transformed57", frame_skip=4, difficulty=2, max_obstacles=10)  # EnvConfig's fields
 
 The wrappers are pure, jit- and vmap-able, and keep ``RunEnv``'s auto-reset: a step whose
 episode ended returns the new episode's ``obs`` and the finished one's ``reward``, ``done`` and
@@ -17,7 +17,8 @@ import jax.numpy as jnp
 from brax.envs.base import Env, State, Wrapper
 
 from l2r_jax.envs.mjx_env import RunEnv
-from l2r_jax.envs.transform import OBS_LAYOUTS, transformed_observation
+from l2r_jax.envs.task import OBS_LAYOUTS, EnvConfig, check_frame_skip
+from l2r_jax.envs.transform import transformed_observation
 
 
 class TransformedObservation(Wrapper):
@@ -52,12 +53,6 @@ class TransformedObservation(Wrapper):
         return nxt.replace(obs=obs, info={**nxt.info, "raw_obs": raw, "terminal_obs": terminal})
 
 
-def _check_frame_skip(k) -> int:
-    if not isinstance(k, int) or k < 1:
-        raise ValueError(f"frame_skip must be an int >= 1, got {k!r}")
-    return k
-
-
 def _summed(state: State) -> dict:
     """The entries a skipped frame adds up: the reward and the ``reward*`` metrics."""
     return {"reward": state.reward, **{k: v for k, v in state.metrics.items() if k.startswith("reward")}}
@@ -73,7 +68,7 @@ class FrameSkip(Wrapper):
 
     def __init__(self, env: Env, k: int):
         super().__init__(env)
-        self.k = _check_frame_skip(k)
+        self.k = check_frame_skip(k, "frame_skip")
 
     @property
     def dt(self) -> float:
@@ -141,13 +136,12 @@ def survival_shaped(env: Env, alive_bonus: float = 0.0, fall_penalty: float = 0.
     return SurvivalShaping(env, alive_bonus, fall_penalty) if alive_bonus or fall_penalty else env
 
 
-def make_env(obs: str = "raw41", frame_skip: int = 1, **env_config) -> Env:
-    """``RunEnv(**env_config)`` with the ``obs`` layout (``OBS_LAYOUTS``), repeating each action
-    ``frame_skip`` control steps; velocities of transformed57 span one control step."""
-    if obs not in OBS_LAYOUTS:
-        raise ValueError(f"obs must be one of {sorted(OBS_LAYOUTS)}, got {obs!r}")
-    _check_frame_skip(frame_skip)
-    env = RunEnv(**env_config)
-    if obs == "transformed57":
+def make_env(config: EnvConfig | None = None, *, auto_reset: bool = True, **settings) -> Env:
+    """The env an agent sees: ``RunEnv(config, auto_reset, **settings)`` with the ``config.obs``
+    layout, repeating each action ``config.frame_skip`` control steps; velocities of
+    transformed57 span one control step."""
+    config = dataclasses.replace(EnvConfig.of(config), **settings)
+    env = RunEnv(config, auto_reset=auto_reset)
+    if config.obs == "transformed57":
         env = TransformedObservation(env)
-    return FrameSkip(env, frame_skip) if frame_skip > 1 else env
+    return FrameSkip(env, config.frame_skip) if config.frame_skip > 1 else env

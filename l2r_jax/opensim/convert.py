@@ -75,19 +75,20 @@ import sys
 from pathlib import Path
 
 import numpy as np
-from l2r_jax.physics import muscle as thelen
-from l2r_jax.opensim import osim, pathfit
-from l2r_jax.names import FOOT_SPHERES, MUSCLE_NAMES
-from l2r_jax.opensim.pathfit import crossed_coordinates, joint_ranges
-from l2r_jax.physics.paths import NO_SWITCH
+
 from l2r_jax.envs.task import OBSTACLE_HUNT_CROSSLEY
+from l2r_jax.names import FOOT_SPHERES, MUSCLE_NAMES
+from l2r_jax.opensim import osim, pathfit
+from l2r_jax.opensim.pathfit import crossed_coordinates, joint_ranges
+from l2r_jax.physics import muscle as thelen
+from l2r_jax.physics.paths import NO_SWITCH
 
 NORMALIZED_RANGE = (0.5, 1.6)  # MuJoCo muscle ``range``; with ``lengthrange`` it fixes the affine map
 
 
 @dataclasses.dataclass(frozen=True)
 class ConvertConfig:
-    timestep: float = 0.00125  # s, physics step: 8 per control step (stability: README)
+    timestep: float = 0.00125  # s, physics step: 8 per control step (docs/model.md)
     iterations: int = 8  # constraint solver iterations (8 converge; with 4, MJX drifts from C MuJoCo)
     ls_iterations: int = 8  # line-search iterations
     mu: float = 0.8  # foot-ground friction (static = dynamic in the file)
@@ -193,7 +194,7 @@ class Wrap:
 
 # A conditional point models a path that bends over bone in part of a joint's range; a cylinder
 # (axis z, the joints' axis) the straight path wraps around only where it would cut through
-# reproduces that smoothly. Measured gains (README, Fidelity): the moment-arm RMS error.
+# reproduces that smoothly. Measured gains (docs/model.md): the moment-arm RMS error.
 WRAPS = {
     "gastroc": Wrap("P2", np.pi, ("P1",)),  # behind the femoral condyles, near knee extension
     "vasti": Wrap("P3", 0.0, ("P2", "P4")),  # over the front of the knee (patella), in flexion
@@ -648,10 +649,10 @@ def mujoco_default_force(xml: str) -> float:
     """Total normal force (N) of the foot-ground contacts at the keyframe, at rest, in MuJoCo."""
     import mujoco
 
+    from l2r_jax.envs.model import at_rest
+
     m = mujoco.MjModel.from_xml_string(xml)
-    d = mujoco.MjData(m)
-    mujoco.mj_resetDataKeyframe(m, d, 0)
-    mujoco.mj_forward(m, d)
+    d = at_rest(m)
     force = np.zeros(6)
     total = 0.0
     ground = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, "ground")

@@ -35,12 +35,12 @@ import mujoco
 import numpy as np
 
 from l2r_jax.envs import model as mdl
+from l2r_jax.envs.cpu_env import CpuRunEnv
+from l2r_jax.envs.task import CONTROL_DT, FALL_HEIGHT, PHYSICS
+from l2r_jax.names import FOOT_SPHERES, LEG_JOINTS, MUSCLE_NAMES
+from l2r_jax.opensim import pathfit
 from l2r_jax.physics import muscle as thelen
 from l2r_jax.physics import paths as pth
-from l2r_jax.opensim import pathfit
-from l2r_jax.envs.cpu_env import CpuRunEnv
-from l2r_jax.names import FOOT_SPHERES, LEG_JOINTS, MUSCLE_NAMES
-from l2r_jax.envs.task import CONTROL_DT, FALL_HEIGHT, PHYSICS
 
 TARGETS = {  # the physics issue's targets (opensim physics); "max" quantities, "rel" per reference
     "angle_rms_deg_0.3s": 2.0, "angle_rms_deg_1.0s": 5.0, "zero_fall_time_s": 0.03, "zero_fall_x_m": 0.02,
@@ -151,8 +151,8 @@ def measure_muscles_alone(statics, envs: dict) -> dict:
     """Each right-leg muscle alone against OpenSim's (module doc, item 3), at OpenSim's path length
     of the default pose: RMS tendon force error per F_max and, for the opensim physics (MuJoCo's
     rigid tendon has no fiber state), RMS fiber length error per l_opt."""
-    from l2r_jax.physics.step import Physics
     from l2r_jax.opensim.reference import muscle_response
+    from l2r_jax.physics.step import Physics
 
     m = mdl.build(0)
     p, h = Physics.from_model(m).muscles, m.opt.timestep

@@ -8,6 +8,7 @@ Set ``L2R_OSIM`` to use a file of your own instead.
 
 from __future__ import annotations
 
+import argparse
 import os
 import subprocess
 import sys
@@ -46,4 +47,7 @@ def fetch() -> Path:
 
 
 if __name__ == "__main__":
+    argparse.ArgumentParser(prog="python -m l2r_jax.opensim.original",
+                            description=f"Print the path of gait9dof18musc.osim, fetching it into {CACHE} if needed "
+                                        "(L2R_OSIM=path: use that file instead).").parse_args()
     print(fetch())

@@ -29,13 +29,25 @@ from pathlib import Path
 
 import numpy as np
 
-from l2r_jax.opensim import original
-from l2r_jax.envs.task import (CONTROL_DT, FALL_HEIGHT, LEFT_PSOAS, LEFT_PSOAS_2017, OBSTACLE_HUNT_CROSSLEY, OBSTACLE_MASS,
-                          OBSTACLE_RADIUS_2017, RIGHT_PSOAS, UNUSED_RADIUS, EnvConfig, fill_slots, observation)
-from l2r_jax.envs.task import reward as task_reward
 from l2r_jax.envs.model import LEG_JOINTS, OBSERVED_BODIES, PELVIS
-from l2r_jax.names import FOOT_SPHERES, MUSCLE_NAMES
 from l2r_jax.envs.obstacles import num_obstacles, obstacles_2017
+from l2r_jax.envs.task import (
+    CONTROL_DT,
+    LEFT_PSOAS,
+    LEFT_PSOAS_2017,
+    OBSTACLE_HUNT_CROSSLEY,
+    OBSTACLE_MASS,
+    OBSTACLE_RADIUS_2017,
+    RIGHT_PSOAS,
+    UNUSED_RADIUS,
+    EnvConfig,
+    episode_end,
+    fill_slots,
+    observation,
+)
+from l2r_jax.envs.task import reward as task_reward
+from l2r_jax.names import FOOT_SPHERES, MUSCLE_NAMES
+from l2r_jax.opensim import original
 
 FAILURE_REWARD = -500.0  # the 2017 step's reward when the integrator fails
 # ``observation`` indexes its arrays by this layout: q, qd (9,) in PELVIS + LEG_JOINTS order, bodies (7, 3).
@@ -201,15 +213,14 @@ class ReferenceEnv:
         if not failed:
             self._state = state
         obs = self._observe()
-        fell = obs[2] < FALL_HEIGHT
-        timeout = self._steps >= self.config.max_episode_steps
+        fell, done, truncation = episode_end(np, obs[2], self._steps, self.config.max_episode_steps, not failed)
         if failed:
             reward = FAILURE_REWARD
         else:
             reward = float(task_reward(np, obs[1] - pelvis_x, self.ligament_torques())[0])
         info = {"steps": self._steps, "time": self._state.getTime(), "integrator_failed": failed,
-                "truncation": bool(timeout and not fell and not failed)}
-        return obs, float(reward), bool(failed or fell or timeout), info
+                "fell": bool(fell), "truncation": bool(truncation)}
+        return obs, float(reward), bool(done), info
 
     def _integrate(self, final_time: float):
         """A new Manager from the current state to ``final_time``; None if the integration fails."""

@@ -41,9 +41,9 @@ import dataclasses
 import mujoco
 import numpy as np
 
-from l2r_jax.physics import contact, muscle, paths
 from l2r_jax.mjcf import custom_numeric, custom_text
 from l2r_jax.names import FOOT_SPHERES, LEG_JOINTS, MUSCLE_NAMES
+from l2r_jax.physics import contact, muscle, paths
 
 N_MUSCLES = len(MUSCLE_NAMES)
 # mjData.userdata: activation (18,), fiber length (18,) m, fiber velocity (18,) m/s (the last step's:

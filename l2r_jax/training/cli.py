@@ -3,10 +3,11 @@ the algorithm presets, with a resumed run's own settings for the keys not given.
 
 ``algo`` picks a preset (``ddpg``, ``naf``, ``ppo``: tuned for thousands of envs; ``ddpg_report``,
 ``naf_report``, ``ppo_report``: the report's), ``algo.<field>=value`` changes one of its
-hyperparameters (``l2r_jax.agents.ddpg.DDPGConfig``, ``l2r_jax.agents.naf.NAFConfig``, ``l2r_jax.agents.ppo.PPOConfig``); the other
-keys are ``l2r_jax.training.config.TrainConfig``'s and ``env.<field>`` ``EnvSettings``'. A misspelt key or
-a bad value stops before anything runs, with a message that names it. ``resume=DIR`` continues a
-run with its own settings (``DIR/config.json``) for every key not given (``with_run_settings``).
+hyperparameters (``l2r_jax.agents.ddpg.DDPGConfig``, ``l2r_jax.agents.naf.NAFConfig``,
+``l2r_jax.agents.ppo.PPOConfig``); the other keys are ``l2r_jax.training.config.TrainConfig``'s
+and ``env.<field>`` ``l2r_jax.envs.task.EnvConfig``'s. A misspelt key or a bad value stops before
+anything runs, with a message that names it. ``resume=DIR`` continues a run with its own settings
+(``DIR/config.json``) for every key not given (``with_run_settings``).
 """
 
 from __future__ import annotations

@@ -12,37 +12,15 @@ import jax
 
 from l2r_jax.agents import ddpg, naf, ppo
 from l2r_jax.checks import check_finite_floats
-from l2r_jax.envs.task import PHYSICS, check_matmul_precision
-from l2r_jax.envs.transform import OBS_LAYOUTS
+from l2r_jax.envs.task import ENV_CONFIG_BEFORE, EnvConfig, check_matmul_precision
 from l2r_jax.training.evaluate import EPISODE_STEPS
 
-
-@dataclasses.dataclass(frozen=True)
-class EnvSettings:
-    """The environment trained on (``RunEnv`` settings plus the observation layout and frame skip)."""
-
-    difficulty: int = 0  # 0: flat; 1: 3 obstacles; 2: obstacles and random psoas strength
-    max_obstacles: int = 3
-    obs: str = "transformed57"  # "raw41" or "transformed57" (l2r_jax.envs.transform)
-    frame_skip: int = 1  # control steps (10 ms) per action
-    quirks_2017: bool = True
-    max_episode_steps: int = 1000
-    physics_precision: str = "float32"  # or "default": JAX's (RunEnv's EnvConfig)
-    physics: str = "opensim"  # or "mujoco" (RunEnv's EnvConfig)
-
-    def __post_init__(self):
-        check_matmul_precision("env.physics_precision", self.physics_precision)
-        if self.physics not in PHYSICS:
-            raise ValueError(f"env.physics must be one of {PHYSICS}, got {self.physics!r}")
-        if self.obs not in OBS_LAYOUTS:
-            raise ValueError(f"env.obs must be one of {sorted(OBS_LAYOUTS)}, got {self.obs!r}")
-        if self.frame_skip < 1:
-            raise ValueError(f"env.frame_skip must be >= 1, got {self.frame_skip}")
+TRAIN_OBS = "transformed57"  # training's observation layout, unless env.obs says otherwise
 
 
 @dataclasses.dataclass(frozen=True)
 class DistributedSettings:
-    """Several hosts, one process each (``jax.distributed.initialize``; README: Several GPUs)."""
+    """Several hosts, one process each (``jax.distributed.initialize``; docs/training.md, "Several GPUs and hosts")."""
 
     coordinator_address: str | None = None  # host:port of process 0, the same for every process
     num_processes: int = 1
@@ -60,7 +38,8 @@ class DistributedSettings:
 @dataclasses.dataclass(frozen=True)
 class TrainConfig:
     algo: Any = dataclasses.field(default_factory=lambda: ddpg.PRESETS["ddpg_report"])  # an algorithm's config
-    env: EnvSettings = dataclasses.field(default_factory=EnvSettings)
+    # the env trained on (train.py's env.* keys); TRAIN_OBS observations unless told otherwise
+    env: EnvConfig = dataclasses.field(default_factory=lambda: EnvConfig(obs=TRAIN_OBS))
     num_envs: int = 16
     total_steps: int = 20_000  # env steps of all envs
     steps_per_epoch: int = 25  # batched env steps per jitted call (DDPG, NAF; PPO's epochs are brax's)
@@ -143,12 +122,13 @@ OFFPOLICY_ADDED = {"alive_bonus": 0.0, "fall_penalty": 0.0, "ou_sigma_spread": F
 
 def saved_config(run_dir: str | Path) -> dict[str, Any]:
     """``run_dir/config.json``, with the values that runs from before a setting trained with:
-    one device, JAX's default matmul precision for the networks and the physics, MuJoCo's own
-    muscles and contacts (``env.physics``), noise-free evaluations, and for DDPG and NAF (an
-    ``algo`` with ``ou_sigma``) ``OFFPOLICY_ADDED``."""
+    one device, JAX's default matmul precision for the networks, noise-free evaluations, the env
+    settings of ``EnvConfig.from_saved`` (MuJoCo's own physics at JAX's precision, ...), and for
+    DDPG and NAF (an ``algo`` with ``ou_sigma``) ``OFFPOLICY_ADDED``."""
     saved = {"devices": 1, "network_precision": "default", "eval_action_noise": 0.0,
              **json.loads((Path(run_dir) / "config.json").read_text())}
-    saved["env"] = {"physics_precision": "default", "physics": "mujoco", **saved.get("env", {})}
+    saved["env"] = {**ENV_CONFIG_BEFORE, **saved.get("env", {})}
+    EnvConfig.from_saved({"obs": TRAIN_OBS, **saved["env"]})  # ValueError on an unknown or bad setting
     if "ou_sigma" in saved.get("algo", {}):
         saved["algo"] = {**OFFPOLICY_ADDED, **saved["algo"]}
     return saved

@@ -3,7 +3,8 @@ policy, optionally with noise on its excitations."""
 
 from __future__ import annotations
 
-from typing import Any, Callable
+from collections.abc import Callable
+from typing import Any
 
 import jax
 import jax.numpy as jnp
@@ -29,7 +30,7 @@ def make_episodes(env: Env, act: Callable[[Any, jax.Array], jax.Array], num_envs
     before the env clips it to [0, 1], drawn from ``seed`` (the same every call): at difficulty 0,
     where every episode starts from the same state, the episodes then differ.
     """
-    if env.config.auto_reset:  # brax wrappers pass attributes through to RunEnv
+    if env.auto_reset:  # brax wrappers pass attributes through to RunEnv
         raise ValueError("evaluation needs an env with auto_reset=False")
     if not action_noise >= 0:
         raise ValueError(f"action_noise must be >= 0, got {action_noise!r}")

@@ -16,7 +16,7 @@ epochs of whole updates, see ``_train_ppo``), and around them, the same for ever
   the end; ``run_dir/config.json``, the resolved configuration;
 - ``run_dir/policy_best.npz``: the policy of the evaluation with the greatest mean distance in
   the longest evaluation episodes (1000 control steps by default), rewritten whenever an
-  evaluation beats it (off-policy learning curves peak and fall back: README, Training).
+  evaluation beats it (off-policy learning curves peak and fall back: docs/training.md, Results).
 
 A run ends at ``total_steps``, after ``max_minutes``, or, on a first SIGINT or SIGTERM
 (``l2r_jax.training.interrupt``), after the epoch in flight, each time with an evaluation, a checkpoint and
@@ -62,21 +62,17 @@ class TrainingInterrupted(RuntimeError):
 
 
 def _env(cfg: TrainConfig, auto_reset: bool):
-    e = cfg.env
-    return make_env(obs=e.obs, frame_skip=e.frame_skip, difficulty=e.difficulty, max_obstacles=e.max_obstacles,
-                    quirks_2017=e.quirks_2017, max_episode_steps=e.max_episode_steps, auto_reset=auto_reset,
-                    physics_precision=e.physics_precision, physics=e.physics)
+    return make_env(cfg.env, auto_reset=auto_reset)
 
 
-def export_policy(path: Path, cfg: TrainConfig, agent, agent_state, normalizer, info: dict):
-    """DDPG's or NAF's policy network and observation normalizer as ``l2r_jax.policy``'s file."""
-    from l2r_jax.policy import flax_mlp_layers, save_policy
+def export_policy(path: Path, cfg: TrainConfig, network: dict, info: dict):
+    """The policy file (``l2r_jax.policy``) of every algorithm: ``network`` is the algorithm's
+    (``offpolicy.policy_network``, ``ppo.policy_network``: layers, activation, output, normalizer),
+    the rest the run's (algorithm, observation layout, env settings) and ``info``."""
+    from l2r_jax.policy import save_policy
 
-    layers, norms = flax_mlp_layers(jax.device_get(agent.policy_params(agent_state)))
-    mean, std = (np.asarray(normalizer.mean), np.asarray(normalizer.std)) if cfg.algo.normalize_obs else (None, None)
-    env = jsonable(cfg.env)
-    save_policy(path, layers, layer_norms=norms, algo=algorithm_name(cfg.algo), obs_layout=cfg.env.obs,
-                activation="relu", output="sigmoid", env=env, obs_mean=mean, obs_std=std, info=info)
+    save_policy(path, algo=algorithm_name(cfg.algo), obs_layout=cfg.env.obs, env=jsonable(cfg.env), info=info,
+                **network)
 
 
 BEST_POLICY = "policy_best.npz"
@@ -231,7 +227,8 @@ def _train_offpolicy(cfg: TrainConfig, run_dir: Path, stop: StopOnSignal) -> int
     total = math.ceil(cfg.total_steps / cfg.steps_per_call) * cfg.steps_per_call
     run = _Epochs(cfg, log, manager, evaluate, int(one(state.env_steps)), total, float(ckpt["wall_s"]),
                   run_dir / BEST_POLICY, stop)
-    export = lambda path, info: export_policy(path, cfg, agent, one(state.agent), one(state.normalizer), info)
+    export = lambda path, info: export_policy(path, cfg, offpolicy.policy_network(cfg.algo, agent, one(state.agent),
+                                                                                    one(state.normalizer)), info)
     try:
         over = run.done()
         while not over:
@@ -291,8 +288,7 @@ def _train_ppo(cfg: TrainConfig, run_dir: Path, stop: StopOnSignal) -> int:
     run = _Epochs(cfg, log, manager, evaluate, start,
                   start + (cfg.algo.planned_steps(remaining, num_epochs, warmup) if remaining else 0), wall0,
                   run_dir / BEST_POLICY, stop)
-    export = lambda params: lambda path, info: ppo.export_ppo_policy(path, params, cfg.algo, jsonable(cfg.env),
-                                                                       cfg.env.obs, info=info)
+    export = lambda params: lambda path, info: export_policy(path, cfg, ppo.policy_network(cfg.algo, params), info)
 
     def progress(step, metrics, brax_params):
         return run.after(start + step, metrics, tuple(brax_params[:2]), lambda: {"params": tuple(brax_params)},
@@ -302,7 +298,7 @@ def _train_ppo(cfg: TrainConfig, run_dir: Path, stop: StopOnSignal) -> int:
         if not run.done():
             params = ppo.train_ppo(env, None, cfg.algo, num_envs=cfg.num_envs, total_steps=remaining,
                                    seed=(cfg.seed + start) % 2 ** 31, num_epochs=num_epochs, progress_fn=progress,
-                                   restore_params=params, max_devices=cfg.devices()).params
+                                   restore_params=params, max_devices=cfg.devices())
     finally:
         run.close()
     export(params)(run_dir / "policy.npz", _export_info(run_dir, run.steps))

@@ -1,7 +1,7 @@
 """What a run ran on: package versions, devices and host CPU, one JSON line per start of a run
 (``run_dir/system.jsonl``), so that a run's numbers can be told apart by the machine and stack
 that produced them (a command that repeats bit for bit on one host gave other numbers on another
-host or venv: README, "TF32 emulated on the CPU")."""
+host or venv: benchmarks/results/2026-12-18_cpu_ppo)."""
 
 from __future__ import annotations
 

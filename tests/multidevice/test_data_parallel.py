@@ -16,8 +16,9 @@ import pytest
 from jax.sharding import PartitionSpec as P
 
 from l2r_jax.agents import ddpg, naf, offpolicy, parallel, ppo
-from l2r_jax.training import config, logs, loop, run_folder
 from l2r_jax.agents.replay import Transition
+from l2r_jax.envs.task import EnvConfig
+from l2r_jax.training import config, logs, loop, run_folder
 
 N = 4
 
@@ -115,7 +116,8 @@ def test_naf_averages_gradients_too():
     spec = P(parallel.AXIS)
     new = jax.jit(jax.shard_map(update, mesh=mesh, in_specs=(spec, spec), out_specs=spec))(state, batch)
     single = naf.NAF(cfg, 3, 2)  # one device, the same 32 transitions in one batch: the same step
-    whole, _ = jax.jit(single.update)(single.init(jax.random.PRNGKey(0)), jax.tree.map(lambda x: x.reshape(32, *x.shape[2:]), batch), None)
+    one_batch = jax.tree.map(lambda x: x.reshape(32, *x.shape[2:]), batch)
+    whole, _ = jax.jit(single.update)(single.init(jax.random.PRNGKey(0)), one_batch, None)
     jax.tree.map(lambda a, b: np.testing.assert_allclose(a[0], b, rtol=2e-5, atol=1e-7), new.params, whole.params)
 
 
@@ -131,7 +133,7 @@ def driver_config(**changes):
     """DDPG on bandits with RunEnv's sizes: 8 envs, epochs of 5 steps (40 env steps), 3 epochs."""
     algo = dataclasses.replace(ddpg.PRESETS["ddpg_report"], learning_starts=16, batch_size=16, replay_size=1000,
                                normalize_obs=True)
-    return config.TrainConfig(**{**dict(algo=algo, env=config.EnvSettings(obs="raw41"), num_envs=8,
+    return config.TrainConfig(**{**dict(algo=algo, env=EnvConfig(obs="raw41"), num_envs=8,
                                           steps_per_epoch=5, total_steps=120, checkpoint_every=40, eval_every=80,
                                           eval_envs=2, eval_episode_steps=(1,), progress=False), **changes})
 
@@ -190,7 +192,7 @@ def test_two_processes_of_two_devices_train_as_one_of_four(tmp_path, bandit_driv
 def test_brax_ppo_pmaps_over_the_devices(bandit_driver, tmp_path):
     tiny = dataclasses.replace(ppo.PRESETS["ppo_report"], unroll_length=5, batch_size=4, num_minibatches=2,
                                num_updates_per_batch=1)
-    run = loop.train(config.TrainConfig(algo=tiny, env=config.EnvSettings(obs="raw41"), num_envs=4,
+    run = loop.train(config.TrainConfig(algo=tiny, env=EnvConfig(obs="raw41"), num_envs=4,
                                               total_steps=80, eval_envs=2, eval_episode_steps=(1,), progress=False,
                                               num_devices=2, run_dir=str(tmp_path / "ppo")))
     rows = logs.read_metrics(run)
