@@ -65,11 +65,21 @@ def mjx_episodes(policy, episodes: int, noise: float, steps: int, seed: int):
 
 def row(name: str, noise: float, sim: str, limit: int, distance, steps, wall: float) -> dict:
     """The table's and JSON's row of episodes of at most ``limit`` control steps; a fall ends one sooner."""
-    return {"policy": name, "noise": noise, "sim": sim, "episodes": len(distance),
-            "distance_mean_m": float(distance.mean()), "distance_sd_m": float(distance.std()),
-            "distance_min_m": float(distance.min()), "distance_max_m": float(distance.max()),
-            "falls": int((steps < limit).sum()), "steps_median": float(np.median(steps)), "wall_s": wall,
-            "distance_m": distance.round(3).tolist(), "steps": steps.tolist()}
+    return {
+        "policy": name,
+        "noise": noise,
+        "sim": sim,
+        "episodes": len(distance),
+        "distance_mean_m": float(distance.mean()),
+        "distance_sd_m": float(distance.std()),
+        "distance_min_m": float(distance.min()),
+        "distance_max_m": float(distance.max()),
+        "falls": int((steps < limit).sum()),
+        "steps_median": float(np.median(steps)),
+        "wall_s": wall,
+        "distance_m": distance.round(3).tolist(),
+        "steps": steps.tolist(),
+    }
 
 
 def main():
@@ -92,21 +102,32 @@ def main():
     device = jax.devices()[0].device_kind
     mjx_dtype = "float64" if jax.config.jax_enable_x64 else "float32"  # JAX_ENABLE_X64=1: MJX in float64
     print(f"MJX on {device}; C MuJoCo on the host; difficulty 0, {args.steps}-step episodes\n")
-    print("| policy | noise | sim | episodes | distance mean (m) | sd | min | max | falls | median steps | wall (s) |")
+    print(
+        "| policy | noise | sim | episodes | distance mean (m) | sd | min | max | falls | median steps | wall (s) |"
+    )
     print("|---|---|---|---|---|---|---|---|---|---|---|")
     rows = []
     for path, policy in policies:
         name = f"{path.parent.name}/{path.name}"
         for noise in args.noise:
             n = args.episodes if noise > 0 else 1
-            for sim, episodes in ((f"MJX {mjx_dtype}", mjx_episodes), ("C MuJoCo float64", c_mujoco_episodes)):
+            for sim, episodes in (
+                (f"MJX {mjx_dtype}", mjx_episodes),
+                ("C MuJoCo float64", c_mujoco_episodes),
+            ):
                 t = time.perf_counter()
                 result = episodes(policy, n, noise, args.steps, args.seed)
-                r = {**row(name, noise, sim, args.steps, *result, time.perf_counter() - t), "mjx_device": device}
+                r = {
+                    **row(name, noise, sim, args.steps, *result, time.perf_counter() - t),
+                    "mjx_device": device,
+                }
                 rows.append(r)
-                print(f"| {name} | {noise:g} | {sim} | {n} | {r['distance_mean_m']:.2f} | {r['distance_sd_m']:.2f} | "
-                      f"{r['distance_min_m']:.2f} | {r['distance_max_m']:.2f} | {r['falls']} | "
-                      f"{r['steps_median']:.0f} | {r['wall_s']:.0f} |", flush=True)
+                print(
+                    f"| {name} | {noise:g} | {sim} | {n} | {r['distance_mean_m']:.2f} | {r['distance_sd_m']:.2f} | "
+                    f"{r['distance_min_m']:.2f} | {r['distance_max_m']:.2f} | {r['falls']} | "
+                    f"{r['steps_median']:.0f} | {r['wall_s']:.0f} |",
+                    flush=True,
+                )
                 if args.json:
                     args.json.write_text(json.dumps(rows, indent=2))
 

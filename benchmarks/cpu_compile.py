@@ -18,8 +18,10 @@ import os
 import subprocess
 import sys
 
-SETTINGS = {"fusion emitters on (jaxlib's default)": "--xla_cpu_use_fusion_emitters=true",
-            "fusion emitters off (l2r_jax's)": "--xla_cpu_use_fusion_emitters=false"}
+SETTINGS = {
+    "fusion emitters on (jaxlib's default)": "--xla_cpu_use_fusion_emitters=true",
+    "fusion emitters off (l2r_jax's)": "--xla_cpu_use_fusion_emitters=false",
+}
 
 CHILD = """
 import json, sys
@@ -42,9 +44,13 @@ def main():
     from l2r_jax.compat import XLA_CPU_FLAGS, jaxlib_version
     from l2r_jax.training.system import cpu_model
 
-    if SETTINGS["fusion emitters off (l2r_jax's)"] not in XLA_CPU_FLAGS:  # compat sets it where jaxlib knows it
-        sys.exit(f"cpu_compile.py: jaxlib {'.'.join(map(str, jaxlib_version()))} has no "
-                 "--xla_cpu_use_fusion_emitters flag (XLA aborts on it); this compares its settings below jaxlib 0.11")
+    if (
+        SETTINGS["fusion emitters off (l2r_jax's)"] not in XLA_CPU_FLAGS
+    ):  # compat sets it where jaxlib knows it
+        sys.exit(
+            f"cpu_compile.py: jaxlib {'.'.join(map(str, jaxlib_version()))} has no "
+            "--xla_cpu_use_fusion_emitters flag (XLA aborts on it); this compares its settings below jaxlib 0.11"
+        )
 
     print(f"{cpu_model()}, {os.cpu_count()} CPUs; a scan of {args.steps} control steps\n")
     print("| setting | round | num_envs | compile (s) | control steps/s |")
@@ -53,13 +59,20 @@ def main():
     for r in range(args.rounds):
         for label, flag in SETTINGS.items():
             env = {**os.environ, "XLA_FLAGS": flag, "JAX_PLATFORMS": "cpu"}  # l2r_jax adds its other flags
-            out = subprocess.run([sys.executable, "-c", CHILD, str(args.steps), *map(str, args.num_envs)],
-                                 env=env, capture_output=True, text=True, check=True)
+            out = subprocess.run(
+                [sys.executable, "-c", CHILD, str(args.steps), *map(str, args.num_envs)],
+                env=env,
+                capture_output=True,
+                text=True,
+                check=True,
+            )
             for line in (ln for ln in out.stdout.splitlines() if ln.startswith("{")):  # MJX prints notes too
                 row = {"setting": label, "round": r + 1, **json.loads(line)}
                 rows.append(row)
-                print(f"| {label} | {r + 1} | {row['num_envs']} | {row['compile_s']:.1f} | {row['steps_per_s']:,.0f} |",
-                      flush=True)
+                print(
+                    f"| {label} | {r + 1} | {row['num_envs']} | {row['compile_s']:.1f} | {row['steps_per_s']:,.0f} |",
+                    flush=True,
+                )
     if args.json:
         with open(args.json, "w") as f:
             json.dump(rows, f, indent=1)

@@ -27,9 +27,11 @@ from l2r_jax.training.evaluate import make_evaluate
 
 def host_act(policy):
     """``act(params, obs)`` for ``make_evaluate``: the numpy policy on the host, batched by vmap."""
+
     def act(_, obs):
         out = jax.ShapeDtypeStruct(obs.shape[:-1] + (policy.action_size,), jnp.float32)
         return jax.pure_callback(policy, out, obs, vmap_method="expand_dims")
+
     return act
 
 
@@ -51,18 +53,29 @@ def main():
     policy = load_policy(args.policy)
     rows = []
     print(f"{args.policy} on {jax.devices()[0].device_kind}, {args.envs} envs\n")
-    print("| physics_precision | distance, 500 steps (m) | steps survived | distance, 1000 steps (m) | steps survived "
-          "| wall (s) |")
+    print(
+        "| physics_precision | distance, 500 steps (m) | steps survived | distance, 1000 steps (m) | steps survived "
+        "| wall (s) |"
+    )
     print("|---|---|---|---|---|---|")
     for precision in args.precisions:
         env, frame_skip = policy_env(policy, precision)
         evaluate = make_evaluate(env, host_act(policy), args.envs, args.seed, frame_skip, (500, 1000))
         t = time.perf_counter()
         m = {k: float(v) for k, v in jax.device_get(evaluate(None)).items()}
-        rows.append({"physics_precision": precision, "device": jax.devices()[0].device_kind, **m,
-                     "wall_s": time.perf_counter() - t})
-        print(f"| {precision} | {m['eval/distance_m_500']:.2f} | {m['eval/steps_500']:.0f} | "
-              f"{m['eval/distance_m_1000']:.2f} | {m['eval/steps_1000']:.0f} | {rows[-1]['wall_s']:.0f} |", flush=True)
+        rows.append(
+            {
+                "physics_precision": precision,
+                "device": jax.devices()[0].device_kind,
+                **m,
+                "wall_s": time.perf_counter() - t,
+            }
+        )
+        print(
+            f"| {precision} | {m['eval/distance_m_500']:.2f} | {m['eval/steps_500']:.0f} | "
+            f"{m['eval/distance_m_1000']:.2f} | {m['eval/steps_1000']:.0f} | {rows[-1]['wall_s']:.0f} |",
+            flush=True,
+        )
         if args.json:
             args.json.write_text(json.dumps(rows, indent=2))
 

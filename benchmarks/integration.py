@@ -44,8 +44,13 @@ TIMESTEPS = (1.25e-3, 2e-3, 2.5e-3, 1e-2 / 3, 5e-3)
 
 def make_env(timestep, newton_iterations, transient_seconds) -> CpuRunEnv:
     env = CpuRunEnv(timestep=timestep)
-    env.stepper = mdl.OpenSimStepper(env.model, env.layout, Physics.from_model(
-        env.model, newton_iterations=newton_iterations, transient_seconds=transient_seconds))
+    env.stepper = mdl.OpenSimStepper(
+        env.model,
+        env.layout,
+        Physics.from_model(
+            env.model, newton_iterations=newton_iterations, transient_seconds=transient_seconds
+        ),
+    )
     return env
 
 
@@ -54,22 +59,34 @@ def choice_rows(references: dict) -> list[dict]:
     rows = []
     for label, timestep, newton, transient in CHOICES:
         env = make_env(timestep, newton, transient)
-        errors = {name: fidelity.compare_replays(references[name], fidelity.replay(env, pattern, fidelity._seed(name), steps))
-                  for name, pattern in fidelity.patterns().items()}
+        errors = {
+            name: fidelity.compare_replays(
+                references[name], fidelity.replay(env, pattern, fidelity._seed(name), steps)
+            )
+            for name, pattern in fidelity.patterns().items()
+        }
         zero, ref_zero = errors["constant 0"], references["constant 0"]
-        row = {"choice": label, "timestep_s": env.model.opt.timestep, "newton_iterations": newton,
-               "transient_s": transient,
-               "worst_angle_rms_deg_0.3s": max(e["angle_rms_deg_0.3s"] for e in errors.values()),
-               "worst_angle_rms_deg_1.0s": max(e["angle_rms_deg_1.0s"] for e in errors.values()),
-               "zero_fall_s": zero["fall_s"], "reference_zero_fall_s": ref_zero["fall_s"],
-               "zero_fall_x_error_m": abs(zero["fall_x_m"] - float(ref_zero["obs"][-1, 1])) if zero["fall_x_m"] is not None
-               else None}
+        row = {
+            "choice": label,
+            "timestep_s": env.model.opt.timestep,
+            "newton_iterations": newton,
+            "transient_s": transient,
+            "worst_angle_rms_deg_0.3s": max(e["angle_rms_deg_0.3s"] for e in errors.values()),
+            "worst_angle_rms_deg_1.0s": max(e["angle_rms_deg_1.0s"] for e in errors.values()),
+            "zero_fall_s": zero["fall_s"],
+            "reference_zero_fall_s": ref_zero["fall_s"],
+            "zero_fall_x_error_m": abs(zero["fall_x_m"] - float(ref_zero["obs"][-1, 1]))
+            if zero["fall_x_m"] is not None
+            else None,
+        }
         rows.append(row)
-        print(f"| {label} | {row['timestep_s'] * 1e3:g} | {newton} | {transient * 1e3:g} | "
-              f"{row['worst_angle_rms_deg_0.3s']:.2f} | {row['worst_angle_rms_deg_1.0s']:.2f} | "
-              f"{row['zero_fall_s']} ({row['reference_zero_fall_s']}) | "
-              f"{row['zero_fall_x_error_m'] if row['zero_fall_x_error_m'] is None else round(row['zero_fall_x_error_m'], 3)} |",
-              flush=True)
+        print(
+            f"| {label} | {row['timestep_s'] * 1e3:g} | {newton} | {transient * 1e3:g} | "
+            f"{row['worst_angle_rms_deg_0.3s']:.2f} | {row['worst_angle_rms_deg_1.0s']:.2f} | "
+            f"{row['zero_fall_s']} ({row['reference_zero_fall_s']}) | "
+            f"{row['zero_fall_x_error_m'] if row['zero_fall_x_error_m'] is None else round(row['zero_fall_x_error_m'], 3)} |",
+            flush=True,
+        )
     return rows
 
 
@@ -85,8 +102,11 @@ def growth(timestep: float, seeds=range(4), steps: int = 200) -> float:
                 env.reset(seed=seed)
             pair[1].data.qpos[tilt] += 1e-10
             for _ in range(steps):
-                u = {"random": rng.uniform(0, 1, 18), "bang-bang": (rng.uniform(0, 1, 18) > 0.5).astype(float),
-                     "full": np.ones(18)}[kind]
+                u = {
+                    "random": rng.uniform(0, 1, 18),
+                    "bang-bang": (rng.uniform(0, 1, 18) > 0.5).astype(float),
+                    "full": np.ones(18),
+                }[kind]
                 outs = [env.step(u) for env in pair]
                 if any(not np.all(np.isfinite(env.data.qpos)) for env in pair):
                     return np.inf
@@ -102,13 +122,20 @@ def main():
     args = p.parse_args()
     ref_env = ReferenceEnv()
     steps = round(fidelity.REPLAY_SECONDS / CONTROL_DT)
-    references = {name: fidelity.replay(ref_env, pattern, fidelity._seed(name), steps)
-                  for name, pattern in fidelity.patterns().items()}
-    print("| choice | physics step (ms) | Newton iterations | reset transient (ms) | worst angle RMS 0.3 s (deg) | "
-          "worst 1.0 s (deg) | zero-excitation fall (OpenSim) (s) | pelvis x error at that fall (m) |")
+    references = {
+        name: fidelity.replay(ref_env, pattern, fidelity._seed(name), steps)
+        for name, pattern in fidelity.patterns().items()
+    }
+    print(
+        "| choice | physics step (ms) | Newton iterations | reset transient (ms) | worst angle RMS 0.3 s (deg) | "
+        "worst 1.0 s (deg) | zero-excitation fall (OpenSim) (s) | pelvis x error at that fall (m) |"
+    )
     print("|---|---|---|---|---|---|---|---|", flush=True)
     rows = choice_rows(references)
-    print("\n| physics step (ms) | largest growth of a 1e-10 rad perturbation (rad or m) |\n|---|---|", flush=True)
+    print(
+        "\n| physics step (ms) | largest growth of a 1e-10 rad perturbation (rad or m) |\n|---|---|",
+        flush=True,
+    )
     stability = []
     for h in TIMESTEPS:
         g = growth(h)

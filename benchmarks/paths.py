@@ -73,8 +73,10 @@ def main() -> None:
         return d.ten_length, jacobian @ qvel, jacobian.T @ tension
 
     rows = []
-    print(f"Device: {jax.devices()[0].device_kind} ({jax.default_backend()}), jax {jax.__version__}, "
-          f"mujoco {mujoco.__version__}, float32\n")
+    print(
+        f"Device: {jax.devices()[0].device_kind} ({jax.default_backend()}), jax {jax.__version__}, "
+        f"mujoco {mujoco.__version__}, float32\n"
+    )
     print("| paths | num_envs | us per call | us per env |")
     print("|---|---:|---:|---:|")
     for n in args.num_envs:
@@ -83,10 +85,14 @@ def main() -> None:
         qd_leg = jnp.asarray(rng.normal(0.0, 3.0, (n, 6)), jnp.float32)
         tension = jnp.asarray(rng.uniform(0.0, 2000.0, (n, 18)), jnp.float32)
         d = jax.block_until_ready(jax.jit(jax.vmap(kinematics))(q_leg))
-        for label, fn, call_args in (("polynomial", polynomial, (q_leg, qd_leg, tension)),
-                                     ("mjx tendons", tendons, (d, qd_leg, tension))):
+        for label, fn, call_args in (
+            ("polynomial", polynomial, (q_leg, qd_leg, tension)),
+            ("mjx tendons", tendons, (d, qd_leg, tension)),
+        ):
             seconds = best_time(jax.jit(jax.vmap(fn)), *call_args)
-            rows.append({"paths": label, "num_envs": n, "us_per_call": seconds * 1e6, "us_per_env": seconds * 1e6 / n})
+            rows.append(
+                {"paths": label, "num_envs": n, "us_per_call": seconds * 1e6, "us_per_env": seconds * 1e6 / n}
+            )
             print(f"| {label} | {n} | {seconds * 1e6:,.0f} | {seconds * 1e6 / n:.3f} |")
     if args.json:
         with open(args.json, "w") as f:

@@ -29,7 +29,9 @@ def main():
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, axes = plt.subplots(1, len(args.episode_steps), figsize=(6 * len(args.episode_steps), 4.2), squeeze=False)
+    fig, axes = plt.subplots(
+        1, len(args.episode_steps), figsize=(6 * len(args.episode_steps), 4.2), squeeze=False
+    )
     for ax, steps in zip(axes[0], args.episode_steps):
         key = f"eval/distance_m_{steps}"
         for i, run in enumerate(args.runs):
@@ -37,9 +39,15 @@ def main():
             if not pts:
                 raise SystemExit(f"{run}/metrics.csv has no {key} column")
             # matplotlib's 10 colours, then again dashed, so that no two runs look alike
-            ax.plot(*zip(*pts), marker=".", color=f"C{i % 10}", ls=("-", "--", ":")[i // 10 % 3], label=run.name)
+            ax.plot(
+                *zip(*pts), marker=".", color=f"C{i % 10}", ls=("-", "--", ":")[i // 10 % 3], label=run.name
+            )
         ax.axhline(REPORT_BEST_M, color="k", ls="--", lw=0.8, label="report's best DDPG (7.34 m)")
-        ax.set(xlabel="training wall clock (s)", ylabel="mean distance (m)", title=f"{steps}-step evaluation episodes")
+        ax.set(
+            xlabel="training wall clock (s)",
+            ylabel="mean distance (m)",
+            title=f"{steps}-step evaluation episodes",
+        )
         ax.grid(alpha=0.3)
     axes[0][0].legend(fontsize=7)
     fig.tight_layout()

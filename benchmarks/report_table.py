@@ -32,12 +32,18 @@ BUDGETS = (500_000, 1_000_000, 2_000_000, 4_000_000, 8_000_000)
 # The six presets, then the settings at 256 envs that beat the report at every budget on one H100
 # (docs/training.md, "The report's table on one H100"). ppo_report's num_envs must divide its 128 sequences
 # per update.
-RUNS = ("algo=ddpg_report num_envs=1024", "algo=ddpg num_envs=1024", "algo=naf_report num_envs=1024",
-        "algo=naf num_envs=1024", "algo=ppo_report num_envs=128", "algo=ppo num_envs=4096",
-        "algo=ddpg num_envs=256 algo.updates_per_step=8 algo.twin_critics=true algo.alive_bonus=0.02 "
-        "algo.ou_sigma_spread=true",
-        "algo=naf num_envs=256 algo.updates_per_step=8",
-        "algo=ppo num_envs=256 algo.batch_size=64 algo.num_minibatches=4")
+RUNS = (
+    "algo=ddpg_report num_envs=1024",
+    "algo=ddpg num_envs=1024",
+    "algo=naf_report num_envs=1024",
+    "algo=naf num_envs=1024",
+    "algo=ppo_report num_envs=128",
+    "algo=ppo num_envs=4096",
+    "algo=ddpg num_envs=256 algo.updates_per_step=8 algo.twin_critics=true algo.alive_bonus=0.02 "
+    "algo.ou_sigma_spread=true",
+    "algo=naf num_envs=256 algo.updates_per_step=8",
+    "algo=ppo num_envs=256 algo.batch_size=64 algo.num_minibatches=4",
+)
 REPORT = {  # 500-step test episodes, m, by env steps ("<0": below zero)
     "DDPG (state transform)": dict(zip(BUDGETS, (0.37, 2.84, 4.93, 7.34))),
     "PPO": dict(zip(BUDGETS, ("<0", "<0", 0.99, 1.29, 1.07))),
@@ -50,9 +56,17 @@ def cells(run_dir: Path, budgets) -> list[dict | None]:
     out = []
     for b in budgets:
         r = next((r for r in evals if r["env_steps"] >= b), None)
-        out.append(None if r is None else {"env_steps": int(r["env_steps"]), "wall_s": r["wall_s"],
-                                           "distance_500": r["eval/distance_m_500"], "steps_500": r["eval/steps_500"],
-                                           "distance_1000": r["eval/distance_m_1000"]})
+        out.append(
+            None
+            if r is None
+            else {
+                "env_steps": int(r["env_steps"]),
+                "wall_s": r["wall_s"],
+                "distance_500": r["eval/distance_m_500"],
+                "steps_500": r["eval/steps_500"],
+                "distance_1000": r["eval/distance_m_1000"],
+            }
+        )
     return out
 
 
@@ -67,9 +81,13 @@ def main():
     p.add_argument("--out", type=Path, required=True)
     p.add_argument("--run", action="append", help="train.py overrides (default: RUNS)")
     p.add_argument("--budgets", type=int, nargs="+", default=list(BUDGETS))
-    p.add_argument("--eval-every", type=int, default=500_000, help="env steps; 0: evaluate at the budgets only")
+    p.add_argument(
+        "--eval-every", type=int, default=500_000, help="env steps; 0: evaluate at the budgets only"
+    )
     p.add_argument("--max-minutes", type=float, default=None, help="stop each run after this much wall time")
-    p.add_argument("--tabulate", type=Path, nargs="+", metavar="RUN_DIR", help="print these run dirs' rows; no training")
+    p.add_argument(
+        "--tabulate", type=Path, nargs="+", metavar="RUN_DIR", help="print these run dirs' rows; no training"
+    )
     args = p.parse_args()
     if args.eval_every < 0 or min(args.budgets) < 1:
         p.error("--eval-every must be >= 0 and --budgets >= 1")
@@ -98,9 +116,13 @@ def main():
     if args.tabulate:
         return
     for overrides in args.run or RUNS:
-        settings = dict(total_steps=max(args.budgets), eval_every=args.eval_every or max(args.budgets),
-                        eval_at=cli._override_value(sorted(args.budgets)),
-                        checkpoint_every=max(args.budgets), eval_episode_steps="[500,1000]")
+        settings = dict(
+            total_steps=max(args.budgets),
+            eval_every=args.eval_every or max(args.budgets),
+            eval_at=cli._override_value(sorted(args.budgets)),
+            checkpoint_every=max(args.budgets),
+            eval_episode_steps="[500,1000]",
+        )
         if args.max_minutes is not None:
             settings["max_minutes"] = args.max_minutes
         stopped = None

@@ -33,22 +33,37 @@ def main():
     args = p.parse_args()
     args.out.mkdir(parents=True, exist_ok=True)
     print(f"{jax.device_count()} x {jax.devices()[0].device_kind}")
-    print("| devices | num_envs | env steps | env steps/s (median) | efficiency | best 500-step distance (m) | "
-          f"{args.target:g} m at (s) |\n|---|---|---|---|---|---|---|", flush=True)
+    print(
+        "| devices | num_envs | env steps | env steps/s (median) | efficiency | best 500-step distance (m) | "
+        f"{args.target:g} m at (s) |\n|---|---|---|---|---|---|---|",
+        flush=True,
+    )
     rows, base = [], None
     for n in args.devices:
         overrides = f"algo={args.algo} num_envs={n * args.envs_per_device} num_devices={n}"
-        run_dir = train_run(overrides, args.out, total_steps=10 ** 12, max_minutes=args.minutes,
-                            eval_every=args.eval_every, checkpoint_every=10 ** 12, eval_episode_steps="[500,1000]")
+        run_dir = train_run(
+            overrides,
+            args.out,
+            total_steps=10**12,
+            max_minutes=args.minutes,
+            eval_every=args.eval_every,
+            checkpoint_every=10**12,
+            eval_episode_steps="[500,1000]",
+        )
         r = summarize(overrides, run_dir)
-        reached = next((e["wall_s"] for e in evaluations(run_dir) if e["eval/distance_m_500"] >= args.target), None)
+        reached = next(
+            (e["wall_s"] for e in evaluations(run_dir) if e["eval/distance_m_500"] >= args.target), None
+        )
         base = base or (r["env_steps_per_s"] / n)
         r.update(devices=n, efficiency=r["env_steps_per_s"] / (n * base), target_at_s=reached)
         rows.append(r)
         (args.out / "results.json").write_text(json.dumps(rows, indent=2))
         at = f"{reached:.0f}" if reached is not None else "not reached"
-        print(f"| {n} | {n * args.envs_per_device:,} | {r['env_steps']:,} | {r['env_steps_per_s']:,.0f} | "
-              f"{r['efficiency']:.2f} | {r['best_distance_500']:.2f} | {at} |", flush=True)
+        print(
+            f"| {n} | {n * args.envs_per_device:,} | {r['env_steps']:,} | {r['env_steps_per_s']:,.0f} | "
+            f"{r['efficiency']:.2f} | {r['best_distance_500']:.2f} | {at} |",
+            flush=True,
+        )
 
 
 if __name__ == "__main__":

@@ -13,12 +13,14 @@ import l2r_jax
 
 def mjx_rate(env: l2r_jax.RunEnv, num_envs: int, steps: int, repeats: int = 3):
     """(control steps/s, compile s, fraction of envs non-finite) of a jitted scan of ``steps`` batched steps."""
+
     @jax.jit
     def rollout(state, key):
         def body(s, k):
             a = jax.random.uniform(k, (num_envs, env.action_size))
             s = jax.vmap(env.step)(s, a)
             return s, s.done
+
         return jax.lax.scan(body, state, jax.random.split(key, steps))
 
     state = jax.jit(jax.vmap(env.reset))(jax.random.split(jax.random.PRNGKey(0), num_envs))
@@ -53,11 +55,13 @@ def c_mujoco_rate(seconds: float = 3.0, physics: str = "opensim"):
 def nonfinite_count(env: l2r_jax.RunEnv, num_envs: int, steps: int, seed: int = 0) -> tuple[int, int]:
     """(control steps run, steps whose physics went non-finite) of ``steps`` batched random-excitation
     control steps of ``num_envs`` auto-resetting envs (a non-finite step ends its own episode)."""
+
     @jax.jit
     def rollout(state, key):
         def body(s, k):
             s = jax.vmap(env.step)(s, jax.random.uniform(k, (num_envs, env.action_size)))
             return s, jnp.sum(s.info["nonfinite_sim"] > 0)
+
         return jax.lax.scan(body, state, jax.random.split(key, steps))
 
     state = jax.jit(jax.vmap(env.reset))(jax.random.split(jax.random.PRNGKey(seed), num_envs))

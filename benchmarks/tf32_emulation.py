@@ -72,13 +72,16 @@ class _TF32Lax:
 
 def _check():
     """The rounding on known values, and a Dense layer's output and gradient through it (after patching)."""
-    ulp = 2.0 ** -10  # of TF32 at 1
+    ulp = 2.0**-10  # of TF32 at 1
     got = tf32(jnp.array([1 + ulp / 2, 1 + 1.5 * ulp, 1 + 0.49 * ulp, -(1 + 0.51 * ulp), 3.0], jnp.float32))
     want = np.array([1, 1 + 2 * ulp, 1, -(1 + ulp), 3.0], np.float32)  # ties to even
     x, w = jnp.full((2, 3), 1 + 0.4 * ulp), jnp.full((3, 1), 1 + 0.4 * ulp)  # TF32: 1 and 1
     dense = lambda w: flax.linen.Dense(1, use_bias=False).apply({"params": {"kernel": w}}, x)
-    for what, a, b in (("rounding", got, want), ("Dense output", dense(w), np.full((2, 1), 3.0)),
-                       ("Dense gradient", jax.grad(lambda w: dense(w).sum())(w), np.full((3, 1), 2.0))):
+    for what, a, b in (
+        ("rounding", got, want),
+        ("Dense output", dense(w), np.full((2, 1), 3.0)),
+        ("Dense gradient", jax.grad(lambda w: dense(w).sum())(w), np.full((3, 1), 2.0)),
+    ):
         if not np.array_equal(np.asarray(a), np.asarray(b, np.float32)):
             raise RuntimeError(f"TF32 emulation: {what} is {np.asarray(a).ravel()}, expected {np.ravel(b)}")
 

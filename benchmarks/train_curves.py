@@ -26,13 +26,19 @@ REPORT_BEST_M = 7.34  # the report's DDPG, 500-step test episode, after 4M steps
 
 def run_name(overrides: str) -> str:
     """A folder name for a run's overrides: ``algo=ddpg num_envs=1024`` -> ``algo-ddpg_num_envs-1024``."""
-    return re.sub(r"[^A-Za-z0-9._-]", "_", overrides.strip().replace("=", "-").replace(" ", "_")) or "defaults"
+    return (
+        re.sub(r"[^A-Za-z0-9._-]", "_", overrides.strip().replace("=", "-").replace(" ", "_")) or "defaults"
+    )
 
 
 def train_run(overrides: str, out: Path, **settings) -> Path:
     """Train ``python train.py OVERRIDES`` in ``out/<run_name>`` with ``settings`` (TrainConfig keys) on top."""
-    fixed = [f"run_dir={out / run_name(overrides)}", "progress=false", "eval_envs=32",
-             *(f"{k}={v}" for k, v in settings.items())]
+    fixed = [
+        f"run_dir={out / run_name(overrides)}",
+        "progress=false",
+        "eval_envs=32",
+        *(f"{k}={v}" for k, v in settings.items()),
+    ]
     return loop.train(cli.compose(overrides.split() + fixed))
 
 
@@ -44,35 +50,56 @@ def summarize(overrides: str, run_dir: Path) -> dict:
     rows, evals = logs.read_metrics(run_dir), evaluations(run_dir)
     beat = next((r["wall_s"] for r in evals if r["eval/distance_m_500"] > REPORT_BEST_M), None)
     best = max(evals, key=lambda r: r["eval/distance_m_500"])
-    steady = [r["perf/env_steps_per_s"] for r in rows[1:]] or [rows[0]["perf/env_steps_per_s"]]  # first: compiling
-    return {"run": overrides, "env_steps": int(rows[-1]["env_steps"]), "wall_s": rows[-1]["wall_s"],
-            "env_steps_per_s": sorted(steady)[len(steady) // 2], "best_distance_500": best["eval/distance_m_500"],
-            "best_steps_500": best["eval/steps_500"], "best_distance_1000": max(r["eval/distance_m_1000"] for r in evals),
-            "beat_report_at_s": beat}
+    steady = [r["perf/env_steps_per_s"] for r in rows[1:]] or [
+        rows[0]["perf/env_steps_per_s"]
+    ]  # first: compiling
+    return {
+        "run": overrides,
+        "env_steps": int(rows[-1]["env_steps"]),
+        "wall_s": rows[-1]["wall_s"],
+        "env_steps_per_s": sorted(steady)[len(steady) // 2],
+        "best_distance_500": best["eval/distance_m_500"],
+        "best_steps_500": best["eval/steps_500"],
+        "best_distance_1000": max(r["eval/distance_m_1000"] for r in evals),
+        "beat_report_at_s": beat,
+    }
 
 
 def main():
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--out", type=Path, required=True)
-    p.add_argument("--run", action="append", required=True, help='train.py overrides, e.g. "algo=ddpg num_envs=1024"')
+    p.add_argument(
+        "--run", action="append", required=True, help='train.py overrides, e.g. "algo=ddpg num_envs=1024"'
+    )
     p.add_argument("--minutes", type=float, default=10.0)
     p.add_argument("--eval-every", type=int, default=1_000_000)
     args = p.parse_args()
     args.out.mkdir(parents=True, exist_ok=True)
     results = []
-    print("| run | env steps | env steps/s (median) | best eval distance, 500 steps (m) | steps survived | "
-          "best, 1000 steps (m) | beat 7.34 m at (s) |")
+    print(
+        "| run | env steps | env steps/s (median) | best eval distance, 500 steps (m) | steps survived | "
+        "best, 1000 steps (m) | beat 7.34 m at (s) |"
+    )
     print("|---|---|---|---|---|---|---|", flush=True)
     for overrides in args.run:
-        run_dir = train_run(overrides, args.out, total_steps=10 ** 12, max_minutes=args.minutes,
-                            eval_every=args.eval_every, checkpoint_every=10 ** 12,
-                            eval_episode_steps="[500,1000]")
+        run_dir = train_run(
+            overrides,
+            args.out,
+            total_steps=10**12,
+            max_minutes=args.minutes,
+            eval_every=args.eval_every,
+            checkpoint_every=10**12,
+            eval_episode_steps="[500,1000]",
+        )
         r = summarize(overrides, run_dir)
         results.append(r)
         (args.out / "results.json").write_text(json.dumps(results, indent=2))
         beat = f"{r['beat_report_at_s']:.0f}" if r["beat_report_at_s"] is not None else "not reached"
-        print(f"| {overrides} | {r['env_steps']:,} | {r['env_steps_per_s']:,.0f} | {r['best_distance_500']:.2f} | "
-              f"{r['best_steps_500']:.0f} | {r['best_distance_1000']:.2f} | {beat} |", flush=True)
+        print(
+            f"| {overrides} | {r['env_steps']:,} | {r['env_steps_per_s']:,.0f} | {r['best_distance_500']:.2f} | "
+            f"{r['best_steps_500']:.0f} | {r['best_distance_1000']:.2f} | {beat} |",
+            flush=True,
+        )
 
 
 if __name__ == "__main__":

@@ -9,8 +9,11 @@ from l2r_jax.compat import apply_xla_cpu_flags
 apply_xla_cpu_flags()
 
 _EXPORTS = {
-    "RunEnv": "l2r_jax.envs.mjx_env", "Course": "l2r_jax.envs.mjx_env", "EnvConfig": "l2r_jax.envs.task",
-    "observation": "l2r_jax.envs.task", "obstacles_2017": "l2r_jax.envs.obstacles",
+    "RunEnv": "l2r_jax.envs.mjx_env",
+    "Course": "l2r_jax.envs.mjx_env",
+    "EnvConfig": "l2r_jax.envs.task",
+    "observation": "l2r_jax.envs.task",
+    "obstacles_2017": "l2r_jax.envs.obstacles",
 }
 __all__ = list(_EXPORTS)
 

@@ -61,7 +61,10 @@ def apply_xla_cpu_flags() -> None:
             warnings.warn(
                 f"JAX was initialized before l2r_jax was imported, so {' '.join(missing)} (work-arounds "
                 "for an XLA:CPU deadlock with >= 512 envs and for slow compiles) are not in effect; "
-                "import l2r_jax first or put them in XLA_FLAGS.", RuntimeWarning, stacklevel=3)
+                "import l2r_jax first or put them in XLA_FLAGS.",
+                RuntimeWarning,
+                stacklevel=3,
+            )
 
 
 # --- brax 0.14.2 on jax >= 0.10 ---------------------------------------------------------------
@@ -86,8 +89,9 @@ def device_put_replicated(x, devices, *, axis_name: str = PMAP_AXIS):
 
     if not isinstance(devices, Sequence) or not devices:
         raise ValueError("`devices` argument to `device_put_replicated must be a non-empty sequence.")
-    sharding = jax.sharding.NamedSharding(jax.sharding.Mesh(np.array(devices), (axis_name,)),
-                                          jax.sharding.PartitionSpec(axis_name))
+    sharding = jax.sharding.NamedSharding(
+        jax.sharding.Mesh(np.array(devices), (axis_name,)), jax.sharding.PartitionSpec(axis_name)
+    )
 
     def put(leaf):
         import jax.numpy as jnp

@@ -31,6 +31,7 @@ def main(argv=None):
         def body(s, k):
             s = jax.vmap(env.step)(s, jax.random.uniform(k, (args.num_envs, env.action_size)))
             return s, (s.reward, s.done, s.info["nonfinite_sim"])
+
         return jax.lax.scan(body, state, jax.random.split(key, args.steps))
 
     key_reset, key_act = jax.random.split(jax.random.PRNGKey(args.seed))
@@ -38,8 +39,10 @@ def main(argv=None):
     state, (reward, done, nonfinite) = jax.block_until_ready(rollout(state, key_act))
     episodes = int(jnp.sum(done))
     print(f"{jax.devices()[0].device_kind}: {args.num_envs} envs x {args.steps} steps of random excitations")
-    print(f"episodes ended: {episodes}; mean reward per env: {float(jnp.mean(jnp.sum(reward, 0))):.3f} m; "
-          f"non-finite simulations: {int(jnp.sum(nonfinite))}")
+    print(
+        f"episodes ended: {episodes}; mean reward per env: {float(jnp.mean(jnp.sum(reward, 0))):.3f} m; "
+        f"non-finite simulations: {int(jnp.sum(nonfinite))}"
+    )
 
 
 if __name__ == "__main__":

@@ -46,14 +46,33 @@ class L2REnv(gym.Env):
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": round(1 / CONTROL_DT)}
 
-    def __init__(self, difficulty: int = 0, max_obstacles: int = 3, quirks_2017: bool = True,
-                 obs_layout: str = "raw41", frame_skip: int = 1, episode_steps: int = 1000,
-                 render_mode: str | None = None, width: int = 640, height: int = 360, physics: str = "opensim"):
+    def __init__(
+        self,
+        difficulty: int = 0,
+        max_obstacles: int = 3,
+        quirks_2017: bool = True,
+        obs_layout: str = "raw41",
+        frame_skip: int = 1,
+        episode_steps: int = 1000,
+        render_mode: str | None = None,
+        width: int = 640,
+        height: int = 360,
+        physics: str = "opensim",
+    ):
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
-            raise ValueError(f"render_mode must be None or one of {self.metadata['render_modes']}, got {render_mode!r}")
+            raise ValueError(
+                f"render_mode must be None or one of {self.metadata['render_modes']}, got {render_mode!r}"
+            )
         try:
-            config = EnvConfig(difficulty=difficulty, max_obstacles=max_obstacles, quirks_2017=quirks_2017,
-                               obs=obs_layout, frame_skip=frame_skip, max_episode_steps=episode_steps, physics=physics)
+            config = EnvConfig(
+                difficulty=difficulty,
+                max_obstacles=max_obstacles,
+                quirks_2017=quirks_2017,
+                obs=obs_layout,
+                frame_skip=frame_skip,
+                max_episode_steps=episode_steps,
+                physics=physics,
+            )
         except ValueError as e:  # name the keyword given here: "env.obs ..." -> "obs_layout: env.obs ..."
             field = str(e).split()[0].removeprefix("env.")
             raise ValueError(f"{GYM_KEYWORDS.get(field, field)}: {e}") from None
@@ -70,15 +89,19 @@ class L2REnv(gym.Env):
         return policy_observation(self.obs_layout, self._raw, self._prev, self.sim).astype(np.float32)
 
     def _info(self, **extra) -> dict[str, Any]:
-        return {"course_seed": self._course_seed, "steps": self.sim.steps, "pelvis_x": float(self._raw[1]),
-                **extra}
+        return {
+            "course_seed": self._course_seed,
+            "steps": self.sim.steps,
+            "pelvis_x": float(self._raw[1]),
+            **extra,
+        }
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         """The graded course of ``seed`` (``obstacles_2017``), or of a seed drawn from ``np_random``;
         ``options={"obstacles": (k, 3), "strength": (2,)}`` gives a course instead."""
         super().reset(seed=seed)
         options = options or {}
-        self._course_seed = int(self.np_random.integers(2 ** 31)) if seed is None else int(seed)
+        self._course_seed = int(self.np_random.integers(2**31)) if seed is None else int(seed)
         if "obstacles" in options or "strength" in options:
             obstacles = options.get("obstacles", np.zeros((0, 3)))
             self._raw = self.sim.reset(obstacles=obstacles, strength=options.get("strength"))
@@ -100,12 +123,18 @@ class L2REnv(gym.Env):
                 break
         terminated = info["fell"] or info["nonfinite_sim"]
         truncated = info["truncation"]
-        extra = {"fell": info["fell"], "nonfinite_sim": info["nonfinite_sim"], "nonfinite_actions": info["nonfinite_actions"]}
+        extra = {
+            "fell": info["fell"],
+            "nonfinite_sim": info["nonfinite_sim"],
+            "nonfinite_actions": info["nonfinite_actions"],
+        }
         return self._observation(), float(total), bool(terminated), truncated, self._info(**extra)
 
     def render(self):
         if self.render_mode is None:
-            gym.logger.warn("render() called without a render_mode; make the env with render_mode='rgb_array'")
+            gym.logger.warn(
+                "render() called without a render_mode; make the env with render_mode='rgb_array'"
+            )
             return None
         if self._renderer is None:
             self._renderer = _render.FrameRenderer(self.sim.model, self.width, self.height)

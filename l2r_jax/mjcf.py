@@ -11,7 +11,7 @@ def custom_numeric(m: mujoco.MjModel, name: str) -> np.ndarray:
     i = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_NUMERIC, name)
     if i < 0:
         raise ValueError(f"model lacks custom numeric {name!r}: regenerate it with python -m l2r_jax.convert")
-    return m.numeric_data[m.numeric_adr[i]:m.numeric_adr[i] + m.numeric_size[i]].copy()
+    return m.numeric_data[m.numeric_adr[i] : m.numeric_adr[i] + m.numeric_size[i]].copy()
 
 
 def custom_text(m: mujoco.MjModel, name: str) -> str:
@@ -20,4 +20,4 @@ def custom_text(m: mujoco.MjModel, name: str) -> str:
     if i < 0:
         raise ValueError(f"model lacks custom text {name!r}: regenerate it with python -m l2r_jax.convert")
     start = m.text_adr[i]
-    return bytes(m.text_data[start:start + m.text_size[i] - 1]).decode()
+    return bytes(m.text_data[start : start + m.text_size[i] - 1]).decode()

@@ -54,8 +54,19 @@ def _sigmoid(x):
 ACTIVATIONS = {"relu": lambda x: np.maximum(x, 0.0), "tanh": np.tanh, "swish": lambda x: x * _sigmoid(x)}
 OUTPUTS = {"sigmoid": _sigmoid, "tanh01": lambda y: 0.5 * (np.tanh(y[..., :ACTION_SIZE]) + 1.0)}
 OUTPUT_SIZES = {"sigmoid": ACTION_SIZE, "tanh01": 2 * ACTION_SIZE}
-_META_TYPES = {"format": str, "algo": str, "obs_layout": str, "obs_size": int, "action_size": int,
-               "activation": str, "layer_norm": bool, "output": str, "n_layers": int, "env": dict, "info": dict}
+_META_TYPES = {
+    "format": str,
+    "algo": str,
+    "obs_layout": str,
+    "obs_size": int,
+    "action_size": int,
+    "activation": str,
+    "layer_norm": bool,
+    "output": str,
+    "n_layers": int,
+    "env": dict,
+    "info": dict,
+}
 
 Layer = tuple[np.ndarray, np.ndarray]  # (kernel [in, out], bias [out]) or (scale [out], bias [out])
 
@@ -87,7 +98,9 @@ class Policy:
     def __call__(self, obs) -> np.ndarray:
         x = np.asarray(obs, dtype=np.float32)
         if x.ndim not in (1, 2) or x.shape[-1] != self.obs_size:
-            raise ValueError(f"obs must have shape [{self.obs_size}] or [batch, {self.obs_size}], got {x.shape}")
+            raise ValueError(
+                f"obs must have shape [{self.obs_size}] or [batch, {self.obs_size}], got {x.shape}"
+            )
         act = ACTIVATIONS[self.activation]
         x = (x - self.obs_mean) / self.obs_std
         for i, (w, b) in enumerate(self.layers[:-1]):
@@ -128,18 +141,41 @@ def brax_mlp_layers(params: Mapping) -> list[Layer]:
     return [_pair(params[f"hidden_{i}"], "kernel") for i in range(n)]
 
 
-def save_policy(path, layers: Sequence[Layer], *, algo: str, obs_layout: str, activation: str, output: str,
-                env: dict, obs_mean=None, obs_std=None, layer_norms: Sequence[Layer] | None = None,
-                info: dict | None = None) -> None:
+def save_policy(
+    path,
+    layers: Sequence[Layer],
+    *,
+    algo: str,
+    obs_layout: str,
+    activation: str,
+    output: str,
+    env: dict,
+    obs_mean=None,
+    obs_std=None,
+    layer_norms: Sequence[Layer] | None = None,
+    info: dict | None = None,
+) -> None:
     """Write a policy file atomically (a temp file in the same folder, then ``os.replace``).
     Raises ValueError, writing nothing, for anything ``load_policy`` would refuse."""
     obs_size = OBS_LAYOUTS.get(obs_layout, 0)
-    meta = {"format": FORMAT, "algo": algo, "obs_layout": obs_layout, "obs_size": obs_size,
-            "action_size": ACTION_SIZE, "activation": activation, "layer_norm": bool(layer_norms),
-            "output": output, "n_layers": len(layers), "env": env, "info": info or {}}
-    arrays = {"meta": np.array(json.dumps(meta, default=_json_scalar)),
-              "obs_mean": np.zeros(obs_size) if obs_mean is None else obs_mean,
-              "obs_std": np.ones(obs_size) if obs_std is None else obs_std}
+    meta = {
+        "format": FORMAT,
+        "algo": algo,
+        "obs_layout": obs_layout,
+        "obs_size": obs_size,
+        "action_size": ACTION_SIZE,
+        "activation": activation,
+        "layer_norm": bool(layer_norms),
+        "output": output,
+        "n_layers": len(layers),
+        "env": env,
+        "info": info or {},
+    }
+    arrays = {
+        "meta": np.array(json.dumps(meta, default=_json_scalar)),
+        "obs_mean": np.zeros(obs_size) if obs_mean is None else obs_mean,
+        "obs_std": np.ones(obs_size) if obs_std is None else obs_std,
+    }
     for i, (w, b) in enumerate(layers):
         arrays[f"w{i}"], arrays[f"b{i}"] = w, b
     for i, (scale, bias) in enumerate(layer_norms or ()):
@@ -173,7 +209,13 @@ def load_policy(path, obs_layout: str | None = None) -> Policy:
             if other := sorted(k for k, v in arrays.items() if not isinstance(v, np.ndarray)):
                 raise ValueError(f"members {other} are not .npy arrays")
             policy = _parse(arrays)
-        except (ValueError, OSError, EOFError, NotImplementedError, zipfile.BadZipFile) as e:  # corrupt zips too
+        except (
+            ValueError,
+            OSError,
+            EOFError,
+            NotImplementedError,
+            zipfile.BadZipFile,
+        ) as e:  # corrupt zips too
             raise PolicyFileError(f"{path}: {e or type(e).__name__}") from e
     if obs_layout is not None and obs_layout != policy.obs_layout:
         raise PolicyFileError(f"{path}: obs_layout is {policy.obs_layout!r}, expected {obs_layout!r}")
@@ -212,7 +254,9 @@ def _parse(arrays: Mapping[str, np.ndarray]) -> Policy:
     if not (arrays["obs_std"] > 0).all():
         raise ValueError("obs_std must be > 0")
     layers = tuple((arrays[f"w{i}"], arrays[f"b{i}"]) for i in range(n))
-    norms = tuple((arrays[f"ln{i}_scale"], arrays[f"ln{i}_bias"]) for i in hidden) if meta["layer_norm"] else ()
+    norms = (
+        tuple((arrays[f"ln{i}_scale"], arrays[f"ln{i}_bias"]) for i in hidden) if meta["layer_norm"] else ()
+    )
     return Policy(meta, layers, norms, arrays["obs_mean"], arrays["obs_std"])
 
 

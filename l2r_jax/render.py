@@ -38,8 +38,10 @@ import mujoco  # noqa: E402  (after the GL backend is chosen)
 import numpy as np  # noqa: E402
 
 DEFAULT_CAMERA = "track"  # the MJCF's camera that follows the centre of mass
-INSTALL_HINT = ("headless rendering needs MUJOCO_GL=egl (apt-get install libegl1 libgl1-mesa-dri) or "
-                "MUJOCO_GL=osmesa (apt-get install libosmesa6), set before mujoco is imported")
+INSTALL_HINT = (
+    "headless rendering needs MUJOCO_GL=egl (apt-get install libegl1 libgl1-mesa-dri) or "
+    "MUJOCO_GL=osmesa (apt-get install libosmesa6), set before mujoco is imported"
+)
 
 
 class RenderUnavailable(RuntimeError):
@@ -58,15 +60,18 @@ def make_renderer(model: mujoco.MjModel, width: int = 640, height: int = 360) ->
     """A ``mujoco.Renderer``; raises RenderUnavailable when no OpenGL context works here."""
     backend = gl_backend()
     if backend in ("glfw", "disabled") and _headless():
-        raise RenderUnavailable(f"no display and mujoco uses {backend!r} (MUJOCO_GL="
-                                f"{os.environ.get('MUJOCO_GL', '')!r}): {INSTALL_HINT}")
+        raise RenderUnavailable(
+            f"no display and mujoco uses {backend!r} (MUJOCO_GL="
+            f"{os.environ.get('MUJOCO_GL', '')!r}): {INSTALL_HINT}"
+        )
     try:
         return mujoco.Renderer(model, height=height, width=width)
     except ValueError:  # larger than the MJCF's offscreen buffer: the caller's to fix
         raise
     except Exception as e:  # EGL/OSMesa/GLFW raise assorted types (ImportError, RuntimeError, FatalError)
-        raise RenderUnavailable(f"cannot create an OpenGL context with {backend!r}: "
-                                f"{type(e).__name__}: {e}; {INSTALL_HINT}") from e
+        raise RenderUnavailable(
+            f"cannot create an OpenGL context with {backend!r}: {type(e).__name__}: {e}; {INSTALL_HINT}"
+        ) from e
 
 
 class FrameRenderer:
@@ -75,8 +80,15 @@ class FrameRenderer:
     doubles the time of a frame on a software renderer (Mesa llvmpipe). ``close()`` frees the
     OpenGL context (also on ``with``)."""
 
-    def __init__(self, model: mujoco.MjModel, width: int = 640, height: int = 360, camera: str = DEFAULT_CAMERA,
-                 shadows: bool = False, reflection: bool = False):
+    def __init__(
+        self,
+        model: mujoco.MjModel,
+        width: int = 640,
+        height: int = 360,
+        camera: str = DEFAULT_CAMERA,
+        shadows: bool = False,
+        reflection: bool = False,
+    ):
         if mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_CAMERA, camera) < 0:
             raise ValueError(f"model has no camera {camera!r}")
         self.camera = camera
@@ -116,7 +128,9 @@ def open_video(path, fps: float):
 
     path = str(path)
     if path.lower().endswith(".mp4"):
-        return imageio.get_writer(path, format="FFMPEG", fps=fps, codec="libx264", quality=7, macro_block_size=2)
+        return imageio.get_writer(
+            path, format="FFMPEG", fps=fps, codec="libx264", quality=7, macro_block_size=2
+        )
     if path.lower().endswith(".gif"):
         return imageio.get_writer(path, format="GIF", mode="I", duration=1000.0 / fps, loop=0)
     raise ValueError(f"video must be .mp4 or .gif, got {path!r}")
@@ -126,8 +140,15 @@ class EpisodeVideo:
     """A ``run_episode`` callback that writes a frame at the reset and after every ``every``-th
     control step: ``1 + floor(steps / every)`` frames at ``100 / every`` frames per second."""
 
-    def __init__(self, model: mujoco.MjModel, path, every: int = 2, width: int = 640, height: int = 360,
-                 camera: str = DEFAULT_CAMERA):
+    def __init__(
+        self,
+        model: mujoco.MjModel,
+        path,
+        every: int = 2,
+        width: int = 640,
+        height: int = 360,
+        camera: str = DEFAULT_CAMERA,
+    ):
         if type(every) is not int or every < 1:
             raise ValueError(f"every must be an int >= 1, got {every!r}")
         if str(path).lower().endswith(".mp4") and (width % 2 or height % 2):
@@ -170,8 +191,9 @@ def plot_episode(trajectory: dict, path, title: str | None = None) -> None:
     from l2r_jax.names import MUSCLE_NAMES
 
     t, raw, act = trajectory["time"], trajectory["raw_obs"], trajectory["activations"]
-    fig, (ax_q, ax_y, ax_a) = plt.subplots(3, 1, figsize=(10, 9), sharex=True,
-                                           gridspec_kw={"height_ratios": [3, 1, 3]})
+    fig, (ax_q, ax_y, ax_a) = plt.subplots(
+        3, 1, figsize=(10, 9), sharex=True, gridspec_kw={"height_ratios": [3, 1, 3]}
+    )
     for i, name in enumerate(LEG_JOINTS):
         ax_q.plot(t, np.degrees(raw[:, 6 + i]), label=name, ls="-" if name.endswith("_r") else "--")
     ax_q.set_ylabel("joint angle (deg)")
@@ -180,8 +202,16 @@ def plot_episode(trajectory: dict, path, title: str | None = None) -> None:
     ax_y.axhline(FALL_HEIGHT, color="r", lw=0.8, ls=":")
     ax_y.set_ylabel("pelvis y (m)")
     dt = t[1] - t[0] if len(t) > 1 else 0.01
-    image = ax_a.imshow(act.T, aspect="auto", origin="lower", vmin=0, vmax=1, cmap="viridis",
-                        extent=(t[0] - dt / 2, t[-1] + dt / 2, -0.5, act.shape[1] - 0.5), interpolation="nearest")
+    image = ax_a.imshow(
+        act.T,
+        aspect="auto",
+        origin="lower",
+        vmin=0,
+        vmax=1,
+        cmap="viridis",
+        extent=(t[0] - dt / 2, t[-1] + dt / 2, -0.5, act.shape[1] - 0.5),
+        interpolation="nearest",
+    )
     ax_a.set_yticks(range(len(MUSCLE_NAMES)), MUSCLE_NAMES, fontsize=7)
     ax_a.set_xlabel("time (s)")
     ax_a.set_ylabel("muscle activation")

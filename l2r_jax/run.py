@@ -60,8 +60,15 @@ def policy_observation(layout: str, raw: np.ndarray, prev_raw: np.ndarray, env: 
     raise ValueError(f"unknown observation layout {layout!r}")
 
 
-def run_episode(policy: Policy, env: CpuRunEnv, seed: int, *, frame_skip: int | None = None,
-                record: bool = False, callback: Callable[[CpuRunEnv], None] | None = None) -> dict[str, Any]:
+def run_episode(
+    policy: Policy,
+    env: CpuRunEnv,
+    seed: int,
+    *,
+    frame_skip: int | None = None,
+    record: bool = False,
+    callback: Callable[[CpuRunEnv], None] | None = None,
+) -> dict[str, Any]:
     """One episode of ``policy`` on the graded course of ``seed``, until a fall or the step limit.
 
     Each action is repeated ``frame_skip`` control steps (default ``env.config.frame_skip``), stopping
@@ -87,8 +94,13 @@ class _Episode:
         self.prev, self.x0 = self.raw, self.raw[1]
         self.steps, self.score, self.info, self.repeat, self.action = 0, 0.0, {}, 0, None
         if record:
-            self.trace = {"raw_obs": [self.raw], "actions": [], "rewards": [], "activations": [env.activations()],
-                          "policy_obs": []}
+            self.trace = {
+                "raw_obs": [self.raw],
+                "actions": [],
+                "rewards": [],
+                "activations": [env.activations()],
+                "policy_obs": [],
+            }
 
     def act(self, policy: Policy, env: CpuRunEnv, frame_skip: int) -> np.ndarray:
         """The action of this control step: a new one from the policy every ``frame_skip`` steps."""
@@ -107,23 +119,43 @@ class _Episode:
         self.steps += 1
         self.score += r
         if self.record:
-            for key, value in (("raw_obs", new), ("actions", self.action), ("rewards", r),
-                               ("activations", env.activations())):
+            for key, value in (
+                ("raw_obs", new),
+                ("actions", self.action),
+                ("rewards", r),
+                ("activations", env.activations()),
+            ):
                 self.trace[key].append(value)
         return done
 
     def result(self) -> dict[str, Any]:
         raw, info = self.raw, self.info
-        out = {"seed": self.seed, "distance_m": float(raw[1] - self.x0), "steps": self.steps, "score": float(self.score),
-               "fell": info["fell"], "truncated": info["truncation"], "nonfinite_sim": info["nonfinite_sim"]}
+        out = {
+            "seed": self.seed,
+            "distance_m": float(raw[1] - self.x0),
+            "steps": self.steps,
+            "score": float(self.score),
+            "fell": info["fell"],
+            "truncated": info["truncation"],
+            "nonfinite_sim": info["nonfinite_sim"],
+        }
         if self.record:
-            out["trajectory"] = {"time": np.arange(self.steps + 1) * CONTROL_DT,
-                                 **{k: np.array(v) for k, v in self.trace.items()}}
+            out["trajectory"] = {
+                "time": np.arange(self.steps + 1) * CONTROL_DT,
+                **{k: np.array(v) for k, v in self.trace.items()},
+            }
         return out
 
 
-def run_episodes(policy: Policy, envs: list[CpuRunEnv], seeds, *, frame_skip: int | None = None,
-                 record: bool = False, callback: Callable[[CpuRunEnv], None] | None = None) -> list[dict[str, Any]]:
+def run_episodes(
+    policy: Policy,
+    envs: list[CpuRunEnv],
+    seeds,
+    *,
+    frame_skip: int | None = None,
+    record: bool = False,
+    callback: Callable[[CpuRunEnv], None] | None = None,
+) -> list[dict[str, Any]]:
     """``run_episode`` for each of ``seeds``, ``len(envs)`` at a time in lockstep (each env takes the
     next seed when its episode ends; the OpenSim-like physics' laws are evaluated for all of them at
     once, ``cpu_env.step_many``): the same results, in ``seeds``' order, as one at a time. The envs
@@ -159,15 +191,28 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, default=0, help="episode e runs the graded course of seed S + e")
     p.add_argument("--difficulty", type=int, choices=(0, 1, 2), help="default: the policy's")
     p.add_argument("--max-obstacles", type=int, help="default: the policy's")
-    p.add_argument("--max-episode-steps", type=int, help="control steps (10 ms); default: the policy's, else 1000")
-    p.add_argument("--physics", choices=PHYSICS,
-                   help=f"default: the policy's (its file's env.physics; {ENV_CONFIG_BEFORE['physics']!r} if it records none)")
+    p.add_argument(
+        "--max-episode-steps", type=int, help="control steps (10 ms); default: the policy's, else 1000"
+    )
+    p.add_argument(
+        "--physics",
+        choices=PHYSICS,
+        help=f"default: the policy's (its file's env.physics; {ENV_CONFIG_BEFORE['physics']!r} if it records none)",
+    )
     p.add_argument("--video", help="render the first episode to this .mp4 or .gif")
     p.add_argument("--plot", help="plot the first episode's joint angles and muscle activations to this .png")
-    p.add_argument("--batch", type=int, default=BATCH,
-                   help=f"episodes run side by side, in lockstep (default {BATCH}; the results are the same)")
-    p.add_argument("--render-every", type=int, default=2,
-                   help="control steps per video frame (default 2: 50 frames per simulated second)")
+    p.add_argument(
+        "--batch",
+        type=int,
+        default=BATCH,
+        help=f"episodes run side by side, in lockstep (default {BATCH}; the results are the same)",
+    )
+    p.add_argument(
+        "--render-every",
+        type=int,
+        default=2,
+        help="control steps per video frame (default 2: 50 frames per simulated second)",
+    )
     p.add_argument("--width", type=int, default=640)
     p.add_argument("--height", type=int, default=360)
     return p
@@ -199,31 +244,50 @@ def main(argv=None) -> int:
     except OSError as e:
         return _fail(f"cannot read policy file {args.policy}: {e.strerror or e}")
     try:
-        env = make_env(policy, difficulty=args.difficulty, max_obstacles=args.max_obstacles,
-                       max_episode_steps=args.max_episode_steps, physics=args.physics)
+        env = make_env(
+            policy,
+            difficulty=args.difficulty,
+            max_obstacles=args.max_obstacles,
+            max_episode_steps=args.max_episode_steps,
+            physics=args.physics,
+        )
     except ValueError as e:
         return _fail(f"{args.policy}: {e}")
     trained_on = env_config(policy).physics
     if env.config.physics != trained_on:
-        print(f"warning: running on the {env.config.physics} physics a policy trained on the "
-              f"{trained_on} physics: distances are not comparable", file=sys.stderr)
+        print(
+            f"warning: running on the {env.config.physics} physics a policy trained on the "
+            f"{trained_on} physics: distances are not comparable",
+            file=sys.stderr,
+        )
     policy_difficulty = policy.env.get("difficulty")
     if args.difficulty is not None and policy_difficulty is not None and args.difficulty != policy_difficulty:
-        print(f"note: running at difficulty {args.difficulty}; the policy was trained at difficulty "
-              f"{policy_difficulty}", file=sys.stderr)
+        print(
+            f"note: running at difficulty {args.difficulty}; the policy was trained at difficulty "
+            f"{policy_difficulty}",
+            file=sys.stderr,
+        )
     video = None
     if args.video:
         try:
-            video = _render.EpisodeVideo(env.model, args.video, every=args.render_every, width=args.width,
-                                         height=args.height)
+            video = _render.EpisodeVideo(
+                env.model, args.video, every=args.render_every, width=args.width, height=args.height
+            )
         except (_render.RenderUnavailable, ValueError, OSError) as e:
             return _fail(f"cannot write video {args.video}: {e}")
     results, wall = [], 0.0
 
     def report(e: int, out: dict) -> None:
-        row = {"episode": e, "seed": out.pop("seed"), "distance_m": out.pop("distance_m"),
-               "steps": out.pop("steps"), "score": out.pop("score"), "fell": out.pop("fell"),
-               "difficulty": env.config.difficulty, **out}
+        row = {
+            "episode": e,
+            "seed": out.pop("seed"),
+            "distance_m": out.pop("distance_m"),
+            "steps": out.pop("steps"),
+            "score": out.pop("score"),
+            "fell": out.pop("fell"),
+            "difficulty": env.config.difficulty,
+            **out,
+        }
         print(json.dumps(row), flush=True)
         results.append(row)
 
@@ -242,9 +306,16 @@ def main(argv=None) -> int:
             report(0, out)
             first = 1
         seeds = [args.seed + e for e in range(first, args.episodes)]
-        envs = [env] + [make_env(policy, difficulty=args.difficulty, max_obstacles=args.max_obstacles,
-                                 max_episode_steps=args.max_episode_steps, physics=args.physics)
-                        for _ in range(min(args.batch, len(seeds)) - 1)]
+        envs = [env] + [
+            make_env(
+                policy,
+                difficulty=args.difficulty,
+                max_obstacles=args.max_obstacles,
+                max_episode_steps=args.max_episode_steps,
+                physics=args.physics,
+            )
+            for _ in range(min(args.batch, len(seeds)) - 1)
+        ]
         t0 = time.perf_counter()
         outs = run_episodes(policy, envs, seeds) if seeds else []
         wall += time.perf_counter() - t0
@@ -255,13 +326,24 @@ def main(argv=None) -> int:
             video.close()
     dist = np.array([r["distance_m"] for r in results])
     total_steps = sum(r["steps"] for r in results)
-    summary = {"summary": True, "episodes": len(results), "seed": args.seed, "difficulty": env.config.difficulty,
-               "policy_difficulty": policy_difficulty, "max_obstacles": env.config.max_obstacles,
-               "frame_skip": env.config.frame_skip, "obs_layout": policy.obs_layout, "physics": env.config.physics,
-               "mean_distance_m": float(dist.mean()), "std_distance_m": float(dist.std()),
-               "mean_steps": total_steps / len(results), "mean_score": float(np.mean([r["score"] for r in results])),
-               "falls": sum(r["fell"] for r in results), "wall_s": round(wall, 3),
-               "steps_per_s": round(total_steps / wall, 1) if wall > 0 else None}
+    summary = {
+        "summary": True,
+        "episodes": len(results),
+        "seed": args.seed,
+        "difficulty": env.config.difficulty,
+        "policy_difficulty": policy_difficulty,
+        "max_obstacles": env.config.max_obstacles,
+        "frame_skip": env.config.frame_skip,
+        "obs_layout": policy.obs_layout,
+        "physics": env.config.physics,
+        "mean_distance_m": float(dist.mean()),
+        "std_distance_m": float(dist.std()),
+        "mean_steps": total_steps / len(results),
+        "mean_score": float(np.mean([r["score"] for r in results])),
+        "falls": sum(r["fell"] for r in results),
+        "wall_s": round(wall, 3),
+        "steps_per_s": round(total_steps / wall, 1) if wall > 0 else None,
+    }
     print(json.dumps(summary), flush=True)
     return 0
 

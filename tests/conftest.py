@@ -28,6 +28,7 @@ class Compiled:
             def body(s, a):
                 s = env.step(s, a)
                 return s, s
+
             return jax.lax.scan(body, state, actions)
 
         self.rollout = jax.jit(rollout)
@@ -50,8 +51,11 @@ def compile_cache(tmp_path_factory):
 @pytest.fixture(scope="session")
 def cache_env(compile_cache):
     """Environment variables for a subprocess that shares ``compile_cache``."""
-    return {**os.environ, "JAX_COMPILATION_CACHE_DIR": str(compile_cache),
-            "JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS": "0"}
+    return {
+        **os.environ,
+        "JAX_COMPILATION_CACHE_DIR": str(compile_cache),
+        "JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS": "0",
+    }
 
 
 @pytest.fixture(scope="session")
@@ -76,7 +80,9 @@ def osim_path():
     """The original gait9dof18musc.osim (``python -m l2r_jax.opensim.original`` fetches it; .ci/run does)."""
     path = original.cached_path()
     if not path.is_file():
-        pytest.skip(f"original model not found at {path}: run `python -m l2r_jax.opensim.original` or set L2R_OSIM")
+        pytest.skip(
+            f"original model not found at {path}: run `python -m l2r_jax.opensim.original` or set L2R_OSIM"
+        )
     return path
 
 
@@ -106,7 +112,9 @@ class Bandit(Env):
     def reset(self, rng):
         del rng
         zero, obs = jnp.zeros(()), jnp.ones(self.observation_size)
-        return State(None, obs, zero, zero, {"reward/progress": zero}, {"truncation": zero, "terminal_obs": obs})
+        return State(
+            None, obs, zero, zero, {"reward/progress": zero}, {"truncation": zero, "terminal_obs": obs}
+        )
 
     def step(self, state, action):
         r = -jnp.sum((action - 0.7) ** 2)

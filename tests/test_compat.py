@@ -31,7 +31,9 @@ def test_a_flag_the_user_set_is_left_as_set():
     mine, *others = XLA_CPU_FLAGS
     users = mine.replace("=false", "=true")
     env = {**os.environ, "XLA_FLAGS": users}
-    out = subprocess.run([sys.executable, "-c", code], env=env, cwd=ROOT, capture_output=True, text=True, check=True)
+    out = subprocess.run(
+        [sys.executable, "-c", code], env=env, cwd=ROOT, capture_output=True, text=True, check=True
+    )
     flags = out.stdout.split()
     assert users in flags and mine not in flags and all(f in flags for f in others)
 
@@ -41,16 +43,28 @@ def test_only_flags_the_installed_jaxlib_knows():
     assert "--xla_cpu_use_fusion_emitters=false" in xla_cpu_flags((0, 10))
     assert not any("fusion_emitters" in f for f in xla_cpu_flags((0, 11)))
     env = {k: v for k, v in os.environ.items() if k != "XLA_FLAGS"}
-    out = subprocess.run([sys.executable, "-c", "import l2r_jax, jax; print(jax.devices()[0].platform)"],
-                         env={**env, "JAX_PLATFORMS": "cpu"}, cwd=ROOT, capture_output=True, text=True)
+    out = subprocess.run(
+        [sys.executable, "-c", "import l2r_jax, jax; print(jax.devices()[0].platform)"],
+        env={**env, "JAX_PLATFORMS": "cpu"},
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+    )
     assert out.returncode == 0 and out.stdout.split()[-1] == "cpu", out.stderr[-2000:]
 
 
 def test_batched_scan_of_512_envs_finishes_on_cpu():
     """Without the scheduler flag this rollout never returned on 2 cores (jaxlib 0.10.2)."""
     env = {k: v for k, v in os.environ.items() if k != "XLA_FLAGS"}
-    out = subprocess.run([sys.executable, "-c", ROLLOUT_512], env={**env, "JAX_PLATFORMS": "cpu"},
-                         cwd=ROOT, capture_output=True, text=True, timeout=600, check=True)
+    out = subprocess.run(
+        [sys.executable, "-c", ROLLOUT_512],
+        env={**env, "JAX_PLATFORMS": "cpu"},
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=600,
+        check=True,
+    )
     assert out.stdout.split()[-1] == str(512 * 2)
 
 
@@ -62,6 +76,7 @@ def test_warns_when_jax_started_first():
 
 
 # -- brax 0.14.2 on jax >= 0.10: jax.device_put_replicated ---------------------------------------
+
 
 def test_device_put_replicated_stacks_a_pytree_onto_the_local_devices():
     import jax
@@ -79,7 +94,9 @@ def test_device_put_replicated_stacks_a_pytree_onto_the_local_devices():
         assert out[key].shape == shape, key
         for i in range(n):
             np.testing.assert_array_equal(out[key][i], tree[key])
-        assert [s.device for s in sorted(out[key].addressable_shards, key=lambda s: s.index[0].start or 0)] == devices
+        assert [
+            s.device for s in sorted(out[key].addressable_shards, key=lambda s: s.index[0].start or 0)
+        ] == devices
     assert out["w"].dtype == jnp.float32 and out["step"].dtype == jnp.int32 and out["np"].dtype == np.int8
     # what jax.pmap takes: a pmapped step over it sees one slice per device
     bumped = jax.pmap(lambda t: jax.tree.map(lambda x: x + 1, t), axis_name="i")(out)
@@ -129,6 +146,7 @@ def test_brax_shim_is_installed_only_when_jax_lacks_it(monkeypatch):
 
     def native(x, devices):
         return x
+
     monkeypatch.setattr(jax, "device_put_replicated", native, raising=False)
     assert compat.install_jax_shims_for_brax() == [] and jax.device_put_replicated is native
 

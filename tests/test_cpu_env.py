@@ -63,7 +63,9 @@ def test_strength_and_radius_follow_the_course(physics):
     if physics == "mujoco":
         np.testing.assert_allclose(env.model.actuator_gainprm[:, 2] / force0, expected)
     else:
-        np.testing.assert_allclose(env.data.userdata[PENDING_IMPULSE], expected @ env.stepper.physics.reset_impulse)
+        np.testing.assert_allclose(
+            env.data.userdata[PENDING_IMPULSE], expected @ env.stepper.physics.reset_impulse
+        )
     assert env.model.geom_size[env.layout.obstacle_geoms[0], 0] == pytest.approx(0.03)
     env.reset(obstacles=[[2.0, 0.0, 0.03]], strength=[1.0, 1.0])  # a new course restores the forces
     np.testing.assert_allclose(env.strength_scale, 1.0)
@@ -115,8 +117,18 @@ def test_observation_equals_the_shared_definition(difficulty, max_obstacles):
     m, d, lay = env.model, env.data, env.layout
 
     def shared():
-        return observation(np, d.qpos, d.qvel, d.xpos, d.subtree_com[lay.human_root],
-                           d.subtree_linvel[lay.human_root], env.obstacles, env.active, env.strength, lay)
+        return observation(
+            np,
+            d.qpos,
+            d.qvel,
+            d.xpos,
+            d.subtree_com[lay.human_root],
+            d.subtree_linvel[lay.human_root],
+            env.obstacles,
+            env.active,
+            env.strength,
+            lay,
+        )
 
     seen = []
     for a in np.random.default_rng(3).uniform(0, 1, (20, 18)):
@@ -151,8 +163,10 @@ def test_reward_is_the_shared_definition():
 
 def test_envs_stepped_together_step_as_alone_and_a_bad_one_ends_only_itself():
     """``step_many``: the OpenSim-like physics' laws for a batch at once, MuJoCo env by env."""
-    alone, together = [CpuRunEnv(difficulty=2, max_obstacles=10) for _ in range(3)], [
-        CpuRunEnv(difficulty=2, max_obstacles=10) for _ in range(3)]
+    alone, together = (
+        [CpuRunEnv(difficulty=2, max_obstacles=10) for _ in range(3)],
+        [CpuRunEnv(difficulty=2, max_obstacles=10) for _ in range(3)],
+    )
     for i, (a, b) in enumerate(zip(alone, together)):
         a.reset(seed=i)
         b.reset(seed=i)

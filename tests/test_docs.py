@@ -17,7 +17,10 @@ from l2r_jax.training import cli
 ROOT = Path(__file__).resolve().parents[1]
 README = ROOT / "README.md"
 DOCS = sorted((ROOT / "docs").glob("*.md"))
-RESULTS = [ROOT / "benchmarks" / "results" / "README.md", *sorted((ROOT / "benchmarks" / "results").glob("*/README.md"))]
+RESULTS = [
+    ROOT / "benchmarks" / "results" / "README.md",
+    *sorted((ROOT / "benchmarks" / "results").glob("*/README.md")),
+]
 LINK = re.compile(r"\]\(([^)\s]+)\)")
 FENCE = re.compile(r"^```(\w*)\n(.*?)^```$", re.M | re.S)
 
@@ -49,9 +52,13 @@ def test_the_readme_is_a_front_page():
 
 @pytest.mark.parametrize("path", [README, *DOCS, *RESULTS], ids=lambda p: str(p.relative_to(ROOT)))
 def test_relative_links_resolve(path):
-    broken = [link for link in LINK.findall(path.read_text())
-              if not re.match(r"[a-z]+:", link) and not link.startswith("#")
-              and not (path.parent / link.split("#")[0]).exists()]
+    broken = [
+        link
+        for link in LINK.findall(path.read_text())
+        if not re.match(r"[a-z]+:", link)
+        and not link.startswith("#")
+        and not (path.parent / link.split("#")[0]).exists()
+    ]
     assert not broken, f"{path.relative_to(ROOT)}: {broken}"
 
 
@@ -62,7 +69,9 @@ EXAMPLES = [(path, i, code) for path in [README, *DOCS] for i, code in enumerate
 def test_every_python_example_runs_as_written(path, i, code, cache_env):
     if "l2r_jax.opensim.reference" in code:
         pytest.importorskip("opensim", reason="the example runs OpenSim: pip install -e '.[reference]'")
-    out = subprocess.run([sys.executable, "-c", code], env=cache_env, cwd=ROOT, capture_output=True, text=True)
+    out = subprocess.run(
+        [sys.executable, "-c", code], env=cache_env, cwd=ROOT, capture_output=True, text=True
+    )
     assert out.returncode == 0, f"{path.name}, python block {i}:\n{out.stderr[-2000:]}"
 
 
@@ -92,8 +101,11 @@ def _target(words: list[str]) -> tuple[str, ...]:
 
 
 def test_every_documented_module_and_script_exists_and_takes_its_flags():
-    documented = [c for c in _documented(r"python (-m l2r_jax\S*|benchmarks/\S+\.py).*")
-                  if "$" not in " ".join(c) and "<" not in " ".join(_target(c))]
+    documented = [
+        c
+        for c in _documented(r"python (-m l2r_jax\S*|benchmarks/\S+\.py).*")
+        if "$" not in " ".join(c) and "<" not in " ".join(_target(c))
+    ]
     flags: dict[tuple[str, ...], set[str]] = {}
     for words in documented:
         flags.setdefault(_target(words), set()).update(w.split("=")[0] for w in words if w.startswith("--"))
@@ -104,7 +116,9 @@ def test_every_documented_module_and_script_exists_and_takes_its_flags():
         return target, out.returncode, out.stdout
 
     for target in flags:
-        assert (importlib.util.find_spec(target[1]) if target[0] == "-m" else (ROOT / target[0]).is_file()), target
+        assert importlib.util.find_spec(target[1]) if target[0] == "-m" else (ROOT / target[0]).is_file(), (
+            target
+        )
     with ThreadPoolExecutor(4) as pool:
         for target, rc, text in pool.map(help_text, [t for t in flags if flags[t]]):
             assert rc == 0, f"{' '.join(target)} --help failed"

@@ -55,7 +55,9 @@ def test_physics_matrix_products_are_exact_float32_unless_asked_otherwise(flat):
     reset = dot_precisions(jax.make_jaxpr(flat.env.reset)(jax.random.PRNGKey(0)).jaxpr)
     assert len(step) > 10 and set(step) == {highest} and set(reset) <= {highest}
     fast = l2r_jax.RunEnv(physics_precision="default")
-    fast_step = dot_precisions(jax.make_jaxpr(fast.step)(state, jnp.zeros(18)).jaxpr, skip=("custom_linear_solve",))
+    fast_step = dot_precisions(
+        jax.make_jaxpr(fast.step)(state, jnp.zeros(18)).jaxpr, skip=("custom_linear_solve",)
+    )
     assert len(fast_step) > 10 and highest not in fast_step
     with pytest.raises(ValueError, match="physics_precision must be one of"):
         l2r_jax.RunEnv(physics_precision="tf32")
@@ -82,18 +84,37 @@ def test_reset_observation_equals_mujoco_data_and_the_spec(flat):
     mujoco.mj_subtreeVel(m, d)
     joint = lambda n: d.joint(n).qpos[0]
     pelvis = d.body("pelvis").id
-    expected = np.concatenate([
-        [joint("pelvis_tilt"), joint("pelvis_tx"), joint("pelvis_ty")], np.zeros(3),
-        [joint(n) for n in ("hip_flexion_r", "knee_angle_r", "ankle_angle_r", "hip_flexion_l",
-                            "knee_angle_l", "ankle_angle_l")], np.zeros(6),
-        d.subtree_com[pelvis][:2], d.subtree_linvel[pelvis][:2],
-        *[d.body(b).xpos[:2] for b in ("head", "pelvis", "torso", "toes_l", "toes_r", "talus_l", "talus_r")],
-        [1.0, 1.0], [100.0, 0.0, 0.0],
-    ])
+    expected = np.concatenate(
+        [
+            [joint("pelvis_tilt"), joint("pelvis_tx"), joint("pelvis_ty")],
+            np.zeros(3),
+            [
+                joint(n)
+                for n in (
+                    "hip_flexion_r",
+                    "knee_angle_r",
+                    "ankle_angle_r",
+                    "hip_flexion_l",
+                    "knee_angle_l",
+                    "ankle_angle_l",
+                )
+            ],
+            np.zeros(6),
+            d.subtree_com[pelvis][:2],
+            d.subtree_linvel[pelvis][:2],
+            *[
+                d.body(b).xpos[:2]
+                for b in ("head", "pelvis", "torso", "toes_l", "toes_r", "talus_l", "talus_r")
+            ],
+            [1.0, 1.0],
+            [100.0, 0.0, 0.0],
+        ]
+    )
     np.testing.assert_allclose(obs, expected, atol=1e-6)
     # OpenSim 4.6 at reset: pelvis (x, y) = (0, 0.91), tilt -0.05; centre of mass; head.
-    np.testing.assert_allclose(obs[[0, 1, 2, 18, 19, 22, 23]],
-                               [-0.05, 0, 0.91, -0.0697, 0.9708, 0.0072, 1.5366], atol=5e-4)
+    np.testing.assert_allclose(
+        obs[[0, 1, 2, 18, 19, 22, 23]], [-0.05, 0, 0.91, -0.0697, 0.9708, 0.0072, 1.5366], atol=5e-4
+    )
 
 
 def test_reward_is_pelvis_progress_minus_ligament_penalty(flat):
@@ -104,9 +125,11 @@ def test_reward_is_pelvis_progress_minus_ligament_penalty(flat):
         q0 = np.asarray(state.pipeline_state.qpos[i], float)
         q1, qd1 = np.asarray(nxt.pipeline_state.qpos[i], float), np.asarray(nxt.pipeline_state.qvel[i], float)
         tau = mdl.ligament_torques(np, q1[lay.qpos[3:]], qd1[lay.qvel[3:]], lay.ligament_params)
-        expected = (q1[lay.qpos[1]] - q0[lay.qpos[1]]) - 1e-7 * np.sqrt(np.sum(tau ** 2))
+        expected = (q1[lay.qpos[1]] - q0[lay.qpos[1]]) - 1e-7 * np.sqrt(np.sum(tau**2))
         assert float(nxt.reward[i]) == pytest.approx(expected, abs=1e-6)
-        assert float(nxt.metrics["reward/progress"][i]) == pytest.approx(q1[lay.qpos[1]] - q0[lay.qpos[1]], abs=1e-6)
+        assert float(nxt.metrics["reward/progress"][i]) == pytest.approx(
+            q1[lay.qpos[1]] - q0[lay.qpos[1]], abs=1e-6
+        )
 
 
 @pytest.fixture(scope="module")
@@ -162,8 +185,11 @@ def test_mjx_agrees_with_c_mujoco_over_130_control_steps_in_float64(tmp_path, fl
     excitation, the fall at 1.18 s included (in a subprocess: x64 is fixed when JAX starts)."""
     actions = random_excitations(130)
     np.save(tmp_path / "actions.npy", actions)
-    subprocess.run([sys.executable, "-c", FLOAT64_SCRIPT, str(tmp_path / "actions.npy"), str(tmp_path / "qpos.npy")],
-                   check=True, cwd=Path(__file__).parent.parent)
+    subprocess.run(
+        [sys.executable, "-c", FLOAT64_SCRIPT, str(tmp_path / "actions.npy"), str(tmp_path / "qpos.npy")],
+        check=True,
+        cwd=Path(__file__).parent.parent,
+    )
     qpos_c = c_mujoco_qpos(flat_no_reset.env, actions)
     err = np.abs(qpos_c - np.load(tmp_path / "qpos.npy")).max(axis=1)
     assert (qpos_c[:, 1] < 0.65).any()  # the run includes the fall and the contacts it makes
@@ -192,7 +218,9 @@ def test_step_limit_truncates_the_episode(flat, flat_no_reset):
     assert nxt.done.all() and (nxt.info["truncation"] == 1).all()
     assert (nxt.info["steps"] == 0).all()
     one = first(flat_no_reset.reset_batch(n=1))
-    _, traj = flat_no_reset.rollout(one.replace(info={**one.info, "steps": jnp.int32(999)}), jnp.zeros((200, 18)))
+    _, traj = flat_no_reset.rollout(
+        one.replace(info={**one.info, "steps": jnp.int32(999)}), jnp.zeros((200, 18))
+    )
     assert traj.done[0] == 1 and traj.info["truncation"][0] == 1 and traj.info["steps"][0] == 1000
 
 
@@ -225,7 +253,9 @@ def test_each_env_of_a_batch_has_its_own_course(round2):
     obstacles = np.asarray(state.info["course"].obstacles)
     assert obstacles.shape == (NUM_ENVS, 10, 3)
     assert len({tuple(o[0]) for o in obstacles}) == NUM_ENVS
-    np.testing.assert_array_equal(state.pipeline_state.qpos, np.broadcast_to(state.pipeline_state.qpos[0], (NUM_ENVS, 13)))
+    np.testing.assert_array_equal(
+        state.pipeline_state.qpos, np.broadcast_to(state.pipeline_state.qpos[0], (NUM_ENVS, 13))
+    )
 
 
 def test_observation_reports_the_next_obstacle_and_the_strengths(round2):
@@ -244,10 +274,24 @@ def test_next_obstacle_is_the_first_whose_far_edge_is_ahead():
     course = env.make_course(obstacles=[[1.0, 0.0, 0.1], [2.0, 0.01, 0.2], [3.0, 0.0, 0.05]])
     lay = env.layout
     data = env._data0
+
     def obs_at(pelvis_x):
         d = data.replace(qpos=data.qpos.at[lay.qpos[1]].set(pelvis_x))
-        return np.asarray(l2r_jax.observation(jnp, d.qpos, d.qvel, d.xpos, d.subtree_com[1], jnp.zeros(3),
-                                              course.obstacles, course.active, course.strength, lay))
+        return np.asarray(
+            l2r_jax.observation(
+                jnp,
+                d.qpos,
+                d.qvel,
+                d.xpos,
+                d.subtree_com[1],
+                jnp.zeros(3),
+                course.obstacles,
+                course.active,
+                course.strength,
+                lay,
+            )
+        )
+
     np.testing.assert_allclose(obs_at(1.05)[38:41], [-0.05, 0.0, 0.1], atol=1e-6)  # 1 + 0.1 >= 1.05
     np.testing.assert_allclose(obs_at(1.2)[38:41], [0.8, 0.01, 0.2], atol=1e-6)
     np.testing.assert_allclose(obs_at(3.1)[38:41], [100, 0, 0])
@@ -259,7 +303,9 @@ def test_reset_accepts_the_graded_obstacles_and_strengths(round2):
     np.testing.assert_allclose(state.info["course"].obstacles, obstacles, rtol=1e-6)
     assert state.info["course"].active.all()
     np.testing.assert_allclose(state.obs[36:38], strength, rtol=1e-6)
-    np.testing.assert_allclose(state.obs[38:41], [obstacles[0, 0], obstacles[0, 1], obstacles[0, 2]], rtol=1e-6)
+    np.testing.assert_allclose(
+        state.obs[38:41], [obstacles[0, 0], obstacles[0, 1], obstacles[0, 2]], rtol=1e-6
+    )
 
 
 def test_fewer_obstacles_than_slots_park_the_rest(round2):
@@ -283,8 +329,11 @@ def test_left_psoas_strength_goes_to_muscle_11_under_the_2017_quirk(quirks, left
     else:  # the scale the muscles' tendon force gets, and the reset impulse's
         scaled = np.asarray(env._strength_scale(course))
         state = env.reset(jax.random.PRNGKey(0), obstacles=np.zeros((3, 3)), strength=[0.6, 0.8])
-        np.testing.assert_allclose(state.pipeline_state.userdata[physics_module.PENDING_IMPULSE],
-                                   scaled @ env.physics.reset_impulse, rtol=1e-5)
+        np.testing.assert_allclose(
+            state.pipeline_state.userdata[physics_module.PENDING_IMPULSE],
+            scaled @ env.physics.reset_impulse,
+            rtol=1e-5,
+        )
     np.testing.assert_allclose(scaled, expected, rtol=1e-6)
 
 
@@ -310,9 +359,16 @@ def test_parked_obstacle_slot_just_touches_the_toes():
     centres = cpu.data.geom_xpos[cpu.stepper.physics.sphere_geoms]
     depth = 0.1 + cpu.stepper.physics.sphere_radius - np.linalg.norm(centres - [0.0, -0.1, 0.0], axis=1)
     assert (depth > 0).tolist() == [False, True, False, True] and np.all(depth[[1, 3]] < 2e-4), depth
-    force, _, _ = contact.obstacle_contacts(np, cpu.stepper.physics.obstacle, centres, cpu.stepper.physics.sphere_radius,
-                                         cpu.stepper.sphere_jacobians(cpu.data), np.zeros(cpu.model.nv),
-                                         np.array([[0.0, -0.1]]), np.array([0.1]))
+    force, _, _ = contact.obstacle_contacts(
+        np,
+        cpu.stepper.physics.obstacle,
+        centres,
+        cpu.stepper.physics.sphere_radius,
+        cpu.stepper.sphere_jacobians(cpu.data),
+        np.zeros(cpu.model.nv),
+        np.array([[0.0, -0.1]]),
+        np.array([0.1]),
+    )
     assert 0 < np.abs(force).max() < 1.0
 
 
@@ -328,8 +384,9 @@ def test_nan_actions_are_zero_and_counted(flat):
 def test_non_finite_simulation_ends_only_that_episode(flat):
     state = flat.reset_batch()
     state = flat.step(state, jnp.full((NUM_ENVS, 18), 0.3, jnp.float32))  # not weak-typed: no new compile
-    poisoned = state.replace(pipeline_state=state.pipeline_state.replace(
-        qvel=state.pipeline_state.qvel.at[3, 0].set(jnp.nan)))
+    poisoned = state.replace(
+        pipeline_state=state.pipeline_state.replace(qvel=state.pipeline_state.qvel.at[3, 0].set(jnp.nan))
+    )
     a = flat.step(poisoned, zeros_action())
     b = flat.step(state, zeros_action())
     assert np.asarray(a.done).tolist() == [0, 0, 0, 1, 0, 0, 0, 0]
@@ -339,11 +396,17 @@ def test_non_finite_simulation_ends_only_that_episode(flat):
     np.testing.assert_array_equal(a.obs[others], b.obs[others])
 
 
-@pytest.mark.parametrize("kwargs, match", [
-    (dict(difficulty=3), "difficulty"), (dict(max_obstacles=21), "max_obstacles"),
-    (dict(max_obstacles=2.5), "max_obstacles"), (dict(max_episode_steps=0), "max_episode_steps"),
-    (dict(solver_iterations=0), "solver_iterations"), (dict(model_path="/nonexistent.xml"), "model_path"),
-])
+@pytest.mark.parametrize(
+    "kwargs, match",
+    [
+        (dict(difficulty=3), "difficulty"),
+        (dict(max_obstacles=21), "max_obstacles"),
+        (dict(max_obstacles=2.5), "max_obstacles"),
+        (dict(max_episode_steps=0), "max_episode_steps"),
+        (dict(solver_iterations=0), "solver_iterations"),
+        (dict(model_path="/nonexistent.xml"), "model_path"),
+    ],
+)
 def test_bad_settings_fail_with_a_clear_message(kwargs, match):
     with pytest.raises(ValueError, match=match):
         l2r_jax.RunEnv(**kwargs)

@@ -19,7 +19,7 @@ def half(params, obs):
 def test_episodes_are_copies_without_noise_and_the_means_are_the_evaluation():
     env = Bandit(auto_reset=False)
     distance, steps = make_episodes(env, half, ENVS, seed=0, episode_steps=(1,))(None)[1]
-    np.testing.assert_allclose(distance, -2 * 0.2 ** 2, rtol=1e-6)
+    np.testing.assert_allclose(distance, -2 * 0.2**2, rtol=1e-6)
     np.testing.assert_array_equal(steps, 1)
     metrics = make_evaluate(env, half, ENVS, seed=0, episode_steps=(1,))(None)
     assert float(metrics["eval/distance_m_1"]) == pytest.approx(float(distance.mean()))

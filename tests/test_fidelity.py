@@ -24,11 +24,19 @@ def report(tmp_path_factory):
 
 def test_writes_json_summary_and_plots(report):
     out, _ = report
-    for name in ("fidelity.json", "summary.md", "zero_excitation_fall.png", "standing_sphere_forces.png",
-                 "replay_constant_0.png", "replay_random_seed_0.png"):
+    for name in (
+        "fidelity.json",
+        "summary.md",
+        "zero_excitation_fall.png",
+        "standing_sphere_forces.png",
+        "replay_constant_0.png",
+        "replay_random_seed_0.png",
+    ):
         assert (out / name).stat().st_size > 0, name
     text = (out / "summary.md").read_text()
-    assert "| measure | target | opensim | mujoco |" in text and "**missed**" in text  # the MuJoCo physics misses
+    assert (
+        "| measure | target | opensim | mujoco |" in text and "**missed**" in text
+    )  # the MuJoCo physics misses
 
 
 def opensim_rows(report):
@@ -41,8 +49,15 @@ def test_reset_observation_matches(report):
 
 def test_open_loop_angles_within_2_deg_over_03_s_and_5_deg_over_1_s_every_pattern(report):
     replays = report[1]["replays"]
-    assert set(replays) == {"constant 0", "constant 0.2", "constant 0.5", "constant 1", "random seed 0",
-                            "random seed 1", "random seed 2"}
+    assert set(replays) == {
+        "constant 0",
+        "constant 0.2",
+        "constant 0.5",
+        "constant 1",
+        "random seed 0",
+        "random seed 1",
+        "random seed 2",
+    }
     for name, row in replays.items():
         assert row["opensim"]["angle_rms_deg_0.3s"] < 2.0, name
         assert row["opensim"]["angle_rms_deg_1.0s"] < 5.0, name

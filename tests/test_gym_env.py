@@ -23,8 +23,19 @@ pytestmark = pytest.mark.filterwarnings("ignore:os.fork\\(\\) was called:Runtime
 INFINITE_BOUNDS = "A Box observation space m"  # check_env's note on (-inf, inf) observation bounds
 
 
-@pytest.mark.parametrize("kwargs", [{}, {"difficulty": 2, "max_obstacles": 10, "obs_layout": "transformed57",
-                                         "quirks_2017": False, "frame_skip": 4}])
+@pytest.mark.parametrize(
+    "kwargs",
+    [
+        {},
+        {
+            "difficulty": 2,
+            "max_obstacles": 10,
+            "obs_layout": "transformed57",
+            "quirks_2017": False,
+            "frame_skip": 4,
+        },
+    ],
+)
 def test_passes_the_env_checker(kwargs):
     env = gym.make("L2R-v0", **kwargs)
     with warnings.catch_warnings(record=True) as caught:
@@ -37,14 +48,25 @@ def test_passes_the_env_checker(kwargs):
 
 def test_registration_passes_the_settings():
     assert ENV_ID == "L2R-v0" and gym.spec(ENV_ID).entry_point == "l2r_jax.gym_env:L2REnv"
-    env = gym.make("L2R-v0", difficulty=2, max_obstacles=10, quirks_2017=False, obs_layout="transformed57",
-                   frame_skip=2, episode_steps=500)
+    env = gym.make(
+        "L2R-v0",
+        difficulty=2,
+        max_obstacles=10,
+        quirks_2017=False,
+        obs_layout="transformed57",
+        frame_skip=2,
+        episode_steps=500,
+    )
     assert isinstance(env.unwrapped, L2REnv)
     sim = env.unwrapped.sim
     assert (sim.config.difficulty, sim.config.max_obstacles, sim.config.quirks_2017) == (2, 10, False)
     assert sim.config.max_episode_steps == 500 and env.unwrapped.frame_skip == 2
     assert env.observation_space.shape == (57,) and env.observation_space.dtype == np.float32
-    assert env.action_space.shape == (18,) and (env.action_space.low == 0).all() and (env.action_space.high == 1).all()
+    assert (
+        env.action_space.shape == (18,)
+        and (env.action_space.low == 0).all()
+        and (env.action_space.high == 1).all()
+    )
     assert env.unwrapped.metadata["render_fps"] == 50
     with pytest.raises(ValueError, match="obs_layout"):
         gym.make("L2R-v0", obs_layout="raw42")
@@ -112,8 +134,13 @@ print("ok")
 
 def test_renders_rgb_array_without_jax():
     """In a fresh process: the headless GL backend is chosen before mujoco loads (see l2r_jax.render)."""
-    r = subprocess.run([sys.executable, "-c", textwrap.dedent(RENDER_SCRIPT)], cwd=ROOT, capture_output=True,
-                       text=True, timeout=300)
+    r = subprocess.run(
+        [sys.executable, "-c", textwrap.dedent(RENDER_SCRIPT)],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
     assert r.returncode == 0, r.stderr
     if r.stdout.startswith("SKIP "):
         pytest.skip(f"no OpenGL backend renders here: {r.stdout[5:].strip()}")

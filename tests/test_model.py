@@ -16,8 +16,11 @@ from l2r_jax.physics import step as physics
 
 # Default-pose body origins and centre of mass measured in OpenSim 4.6 (runenv-2017 spec), m.
 OPENSIM_DEFAULT = {
-    "pelvis": (0.0, 0.91), "head": (0.0072, 1.5366), "torso": (-0.0965, 0.9964),
-    "toes_r": (0.008, -0.0274), "talus_r": (-0.1197, 0.023),
+    "pelvis": (0.0, 0.91),
+    "head": (0.0072, 1.5366),
+    "torso": (-0.0965, 0.9964),
+    "toes_r": (0.008, -0.0274),
+    "talus_r": (-0.1197, 0.023),
 }
 OPENSIM_COM = (-0.0697, 0.9708)
 
@@ -48,8 +51,17 @@ def test_actuators_are_the_18_muscles_in_challenge_order(mj):
     m, _ = mj
     names = [mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_ACTUATOR, i) for i in range(m.nu)]
     assert names == list(MUSCLE_NAMES)
-    assert names[:9] == ["hamstrings_r", "bifemsh_r", "glut_max_r", "iliopsoas_r", "rect_fem_r",
-                         "vasti_r", "gastroc_r", "soleus_r", "tib_ant_r"]
+    assert names[:9] == [
+        "hamstrings_r",
+        "bifemsh_r",
+        "glut_max_r",
+        "iliopsoas_r",
+        "rect_fem_r",
+        "vasti_r",
+        "gastroc_r",
+        "soleus_r",
+        "tib_ant_r",
+    ]
     assert all(m.actuator_dyntype == mujoco.mjtDyn.mjDYN_MUSCLE)
     assert all(m.actuator_gaintype == mujoco.mjtGain.mjGAIN_MUSCLE)
     assert all(m.actuator_biastype == mujoco.mjtBias.mjBIAS_MUSCLE)
@@ -95,14 +107,17 @@ def test_knee_translation_follows_the_spline_during_motion(mj, osim_path):
 DEG = np.pi / 180
 
 
-@pytest.mark.parametrize("q_deg, qdot, expected", [
-    (0.0, 0.0, 0.0),  # inside the limits: no torque
-    (120.0, 5.0, 0.0),  # at the upper limit the ramp is 0
-    (135.0, 0.0, -20 * 15),  # past the transition: full stiffness, 20 N m/deg * 15 deg
-    (125.0, 0.0, -20 * 5 * 0.5),  # halfway through the transition: quintic step = 0.5
-    (-45.0, 0.0, 20 * 15),  # past the lower limit
-    (135.0, 2.0, -20 * 15 - 0.25 / DEG * 2.0),  # damping 0.25 N m s/deg at full ramp
-])
+@pytest.mark.parametrize(
+    "q_deg, qdot, expected",
+    [
+        (0.0, 0.0, 0.0),  # inside the limits: no torque
+        (120.0, 5.0, 0.0),  # at the upper limit the ramp is 0
+        (135.0, 0.0, -20 * 15),  # past the transition: full stiffness, 20 N m/deg * 15 deg
+        (125.0, 0.0, -20 * 5 * 0.5),  # halfway through the transition: quintic step = 0.5
+        (-45.0, 0.0, 20 * 15),  # past the lower limit
+        (135.0, 2.0, -20 * 15 - 0.25 / DEG * 2.0),  # damping 0.25 N m s/deg at full ramp
+    ],
+)
 def test_ligament_law_is_opensims_coordinate_limit_force(mj, q_deg, qdot, expected):
     m, _ = mj
     lay = mdl.layout(m)
@@ -123,14 +138,23 @@ def test_ligament_law_on_floats_equals_the_array_law(mj):
         expected = mdl.ligament_torques(np, q, qd, params)
         floats = [mdl.ligament_torques_floats(a, b, params.tolist()) for a, b in zip(q.tolist(), qd.tolist())]
         np.testing.assert_array_equal(floats, expected)
-    assert np.abs(expected).max() > 500 and (expected == 0).mean() > 0.25  # 25 deg beyond: > 20 N m/deg * 25 deg
+    assert (
+        np.abs(expected).max() > 500 and (expected == 0).mean() > 0.25
+    )  # 25 deg beyond: > 20 N m/deg * 25 deg
 
 
 def test_ligament_reader_reads_the_coordinates_of_mujoco_data(mj):
     m, _ = mj
     lay = mdl.layout(m)
     d = simulate(m, np.random.default_rng(2).uniform(0, 1, (30, 18)))
-    d.qpos[lay.qpos[3:]] = lay.ligament_params[:, 2] + [0.05, 0.1, 0.2, -0.3, 0.15, 0.01]  # some beyond their limits
+    d.qpos[lay.qpos[3:]] = lay.ligament_params[:, 2] + [
+        0.05,
+        0.1,
+        0.2,
+        -0.3,
+        0.15,
+        0.01,
+    ]  # some beyond their limits
     d.qvel[lay.qvel[3:]] = [1.0, -2.0, 3.0, -4.0, 5.0, -6.0]
     expected = mdl.ligament_torques(np, d.qpos[lay.qpos[3:]], d.qvel[lay.qvel[3:]], lay.ligament_params)
     assert (expected != 0).sum() == 5
@@ -166,11 +190,19 @@ def test_obstacles_collide_only_with_the_feet():
     m = mdl.build(3, physics="mujoco")
     lay = mdl.layout(m)
     assert len(lay.obstacle_mocap) == 3
-    pairs = {frozenset((mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_GEOM, a), mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_GEOM, b)))
-             for a, b in zip(m.pair_geom1, m.pair_geom2)}
+    pairs = {
+        frozenset(
+            (
+                mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_GEOM, a),
+                mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_GEOM, b),
+            )
+        )
+        for a, b in zip(m.pair_geom1, m.pair_geom2)
+    }
     feet = ("r_heel", "r_toe", "l_heel", "l_toe")
     assert pairs == {frozenset((f"obstacle_{i}", f)) for i in range(3) for f in feet} | {
-        frozenset(("ground", f)) for f in feet}
+        frozenset(("ground", f)) for f in feet
+    }
     assert not any(m.geom_contype) and not any(m.geom_conaffinity)  # explicit pairs only
     np.testing.assert_allclose(m.geom_size[lay.obstacle_geoms, 0], 0.1)
 
@@ -183,8 +215,15 @@ def test_build_rejects_too_many_obstacles():
 # Values set by the converter's least-squares fits. Some of those optima are flat (the vasti's
 # via point and wrapping cylinder trade off), so their digits move with numpy, scipy and OpenSim
 # builds; they are checked by what they give, the paths' moment arms and length changes.
-FITTED = {("site", "pos"), ("geom", "pos"), ("geom", "size"), ("muscle", "lengthrange"), ("muscle", "lmin"),
-          ("muscle", "lmax"), ("muscle", "fpmax")}
+FITTED = {
+    ("site", "pos"),
+    ("geom", "pos"),
+    ("geom", "size"),
+    ("muscle", "lengthrange"),
+    ("muscle", "lmin"),
+    ("muscle", "lmax"),
+    ("muscle", "fpmax"),
+}
 
 
 def test_converter_regenerates_the_committed_mjcf(osim_path, tmp_path):
@@ -196,20 +235,34 @@ def test_converter_regenerates_the_committed_mjcf(osim_path, tmp_path):
     out = tmp_path / "gait.xml"
     convert.main([str(osim_path), "-o", str(out)])
     made, committed = list(ET.parse(out).getroot().iter()), list(ET.parse(mdl.MODEL_PATH).getroot().iter())
-    assert [(e.tag, e.get("name"), e.keys()) for e in made] == [(e.tag, e.get("name"), e.keys()) for e in committed]
+    assert [(e.tag, e.get("name"), e.keys()) for e in made] == [
+        (e.tag, e.get("name"), e.keys()) for e in committed
+    ]
     for a, b in zip(made, committed):
         for key in a.keys():
             if (a.tag, key) in FITTED or a.get(key) == b.get(key):
                 continue
-            np.testing.assert_allclose(np.array(a.get(key).split(), float), np.array(b.get(key).split(), float),
-                                       rtol=1e-3, atol=1e-9, err_msg=f"{a.tag} {a.get('name')} {key}")
+            np.testing.assert_allclose(
+                np.array(a.get(key).split(), float),
+                np.array(b.get(key).split(), float),
+                rtol=1e-3,
+                atol=1e-9,
+                err_msg=f"{a.tag} {a.get('name')} {key}",
+            )
     model = osim.load(osim_path)
-    quality = [convert.measure_paths(model, mujoco.MjModel.from_xml_path(str(p))) for p in (out, mdl.MODEL_PATH)]
+    quality = [
+        convert.measure_paths(model, mujoco.MjModel.from_xml_path(str(p))) for p in (out, mdl.MODEL_PATH)
+    ]
     for name, fit in quality[0].items():
         ref = quality[1][name]
-        assert fit["length_change_max_error_m"] == pytest.approx(ref["length_change_max_error_m"], abs=2e-4), name
+        assert fit["length_change_max_error_m"] == pytest.approx(
+            ref["length_change_max_error_m"], abs=2e-4
+        ), name
         for coord, arm in fit["moment_arm"].items():
-            assert arm["rms_rel"] == pytest.approx(ref["moment_arm"][coord]["rms_rel"], abs=5e-3), (name, coord)
+            assert arm["rms_rel"] == pytest.approx(ref["moment_arm"][coord]["rms_rel"], abs=5e-3), (
+                name,
+                coord,
+            )
 
 
 def test_simm_spline_passes_through_knots_and_extends_linearly():
@@ -235,7 +288,9 @@ def test_muscle_paths_against_the_original_geometry(osim_path):
     original has only fixed points; length changes within 6 mm (a constant offset goes into the
     muscle's length map; measured 5.5 mm) and moment arms within 10 % RMS of peak everywhere (measured 9.2 %,
     gastroc about the knee), wrapping cylinders included."""
-    report = convert.measure_paths(osim.load(osim_path), mujoco.MjModel.from_xml_path(str(mdl.MODEL_PATH)), n=7)
+    report = convert.measure_paths(
+        osim.load(osim_path), mujoco.MjModel.from_xml_path(str(mdl.MODEL_PATH)), n=7
+    )
     for name in ("glut_max_r", "soleus_r", "tib_ant_l"):
         assert report[name]["length_max_error_m"] < 1e-6, name
     for name, r in report.items():
@@ -280,9 +335,21 @@ def test_custom_data_holds_the_opensim_physics(mj):
     """The converter's Thelen parameters, polynomial paths and contact materials, as read back."""
     p = physics.Physics.from_model(mdl.build(0))
     assert p.muscles.size == 18 and p.paths.size == 18
-    np.testing.assert_allclose(p.muscles.max_isometric_force[:9], [4105.465574, 557.11475409836, 3337.583607,
-                                                                   2697.344262, 2191.74098360656, 9593.95082,
-                                                                   4690.57377, 7924.996721, 2116.818162], rtol=1e-8)
+    np.testing.assert_allclose(
+        p.muscles.max_isometric_force[:9],
+        [
+            4105.465574,
+            557.11475409836,
+            3337.583607,
+            2697.344262,
+            2191.74098360656,
+            9593.95082,
+            4690.57377,
+            7924.996721,
+            2116.818162,
+        ],
+        rtol=1e-8,
+    )
     np.testing.assert_allclose(p.muscles.default_fiber_length, 0.1)  # the Muscle default, not l_opt
     np.testing.assert_allclose(p.muscles.fmax_tendon_strain[6:8], 0.1)  # gastroc, soleus
     assert p.ground.static_friction == p.ground.dynamic_friction == pytest.approx(0.8)

@@ -18,7 +18,7 @@ def p():
 
 def one(p, name):
     i = MUSCLE_NAMES.index(name)
-    return muscle.Thelen2003.from_rows(p.rows()[i:i + 1])
+    return muscle.Thelen2003.from_rows(p.rows()[i : i + 1])
 
 
 def test_tendon_curve_is_c1_reaches_f_max_at_e0_and_uses_opensims_exact_toe(p):
@@ -27,7 +27,10 @@ def test_tendon_curve_is_c1_reaches_f_max_at_e0_and_uses_opensims_exact_toe(p):
     e3 = math.exp(3)
     np.testing.assert_allclose(p.toe_strain, 99 * e0 * e3 / (166 * e3 - 67))  # not Thelen's rounded 0.609 e0
     toe = p.toe_strain
-    below, above = muscle.tendon_force_multiplier(np, p, toe - 1e-9), muscle.tendon_force_multiplier(np, p, toe + 1e-9)
+    below, above = (
+        muscle.tendon_force_multiplier(np, p, toe - 1e-9),
+        muscle.tendon_force_multiplier(np, p, toe + 1e-9),
+    )
     np.testing.assert_allclose(below[0], muscle.F_TOE, atol=1e-7)
     np.testing.assert_allclose(below[1], above[1], rtol=1e-6)  # C1 at the end of the toe
     np.testing.assert_array_equal(muscle.tendon_force_multiplier(np, p, np.full(18, -0.01))[0], 0.0)  # slack
@@ -36,7 +39,9 @@ def test_tendon_curve_is_c1_reaches_f_max_at_e0_and_uses_opensims_exact_toe(p):
 def test_force_length_curves(p):
     np.testing.assert_allclose(muscle.active_force_length(np, p, np.ones(18))[0], 1.0)
     np.testing.assert_allclose(muscle.active_force_length(np, p, np.full(18, 1.3))[0], np.exp(-0.09 / 0.45))
-    np.testing.assert_allclose(muscle.passive_force_length(np, p, 1 + p.fmax_muscle_strain)[0], 1.0)  # F_max at e0M
+    np.testing.assert_allclose(
+        muscle.passive_force_length(np, p, 1 + p.fmax_muscle_strain)[0], 1.0
+    )  # F_max at e0M
     np.testing.assert_array_equal(muscle.passive_force_length(np, p, np.full(18, 0.9))[0], 0.0)
 
 
@@ -59,15 +64,19 @@ def test_fiber_velocity_slope_is_the_derivative_of_the_velocity(p):
         a, fiber, length = rng.uniform(-0.1, 1.1, 18), rng.uniform(0.02, 0.25, 18), rng.uniform(0.15, 0.6, 18)
         _, slope = muscle.fiber_velocity(np, p, a, fiber, length)
         h = 1e-8
-        numeric = (muscle.fiber_velocity(np, p, a, fiber + h, length)[0]
-                   - muscle.fiber_velocity(np, p, a, fiber - h, length)[0]) / (2 * h)
+        numeric = (
+            muscle.fiber_velocity(np, p, a, fiber + h, length)[0]
+            - muscle.fiber_velocity(np, p, a, fiber - h, length)[0]
+        ) / (2 * h)
         smooth = np.abs(numeric) < 1e9  # kinks straddled by the difference are rare
         np.testing.assert_allclose(slope[smooth], numeric[smooth], rtol=1e-4, atol=1e-3)
 
 
 def test_a_fiber_at_its_minimum_length_does_not_shorten(p):
     fiber = p.min_fiber_length.copy()
-    v, slope = muscle.fiber_velocity(np, p, np.full(18, 0.5), fiber, 0.5 * p.tendon_slack_length)  # tendon slack
+    v, slope = muscle.fiber_velocity(
+        np, p, np.full(18, 0.5), fiber, 0.5 * p.tendon_slack_length
+    )  # tendon slack
     assert np.all(v[p.min_fiber_length > 0] == 0.0) and np.all(slope[p.min_fiber_length > 0] == 0.0)
 
 
@@ -80,7 +89,9 @@ def test_activation_dynamics_clamp_the_activation_not_the_state(p):
 
 def test_the_strength_scales_the_tension_not_the_fiber(p):
     fiber, length = np.full(18, 0.1), np.full(18, 0.35)
-    np.testing.assert_allclose(muscle.tendon_force(np, p, fiber, length, 0.6), 0.6 * muscle.tendon_force(np, p, fiber, length))
+    np.testing.assert_allclose(
+        muscle.tendon_force(np, p, fiber, length, 0.6), 0.6 * muscle.tendon_force(np, p, fiber, length)
+    )
 
 
 def test_bad_parameters_are_refused_by_name(p):

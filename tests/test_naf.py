@@ -32,9 +32,13 @@ def small():
 
 def batch_of(n=5, seed=3):
     k = jax.random.split(jax.random.PRNGKey(seed), 3)
-    return Transition(obs=jax.random.normal(k[0], (n, 4)), action=jax.random.uniform(k[1], (n, 3)),
-                      reward=jnp.arange(float(n)), discount=jnp.array([0.99, 0.99, 0.0, 0.99, 0.5])[:n],
-                      next_obs=jax.random.normal(k[2], (n, 4)))
+    return Transition(
+        obs=jax.random.normal(k[0], (n, 4)),
+        action=jax.random.uniform(k[1], (n, 3)),
+        reward=jnp.arange(float(n)),
+        discount=jnp.array([0.99, 0.99, 0.0, 0.99, 0.5])[:n],
+        next_obs=jax.random.normal(k[2], (n, 4)),
+    )
 
 
 def test_q_is_v_minus_the_quadratic_form_of_l_lt(small):
@@ -51,9 +55,7 @@ def test_q_is_v_minus_the_quadratic_form_of_l_lt(small):
     for b in range(5):
         e = entries[b]  # diagonal first (bounded exp), then the strict lower triangle row by row
         d = np.exp(5.0 * np.tanh(e[:3] / 5.0))
-        lower = np.array([[d[0], 0, 0],
-                          [e[3], d[1], 0],
-                          [e[4], e[5], d[2]]])
+        lower = np.array([[d[0], 0, 0], [e[3], d[1], 0], [e[4], e[5], d[2]]])
         d = u[b] - mu[b]
         np.testing.assert_allclose(q[b], v[b] - 0.5 * d @ lower @ lower.T @ d, rtol=1e-5, atol=1e-6)
         np.testing.assert_allclose(lowers[b], lower, rtol=1e-5)
@@ -66,9 +68,16 @@ def test_loss_and_gradients_stay_finite_on_observations_of_100(monkeypatch):
     agent = naf.NAF(naf.PRESETS["naf_report"], obs_size=57, action_size=18)
     state = agent.init(jax.random.PRNGKey(1))
     k = jax.random.split(jax.random.PRNGKey(1), 2)
-    obs = jnp.where(jnp.arange(57) % 3 == 0, 100.0, jax.random.normal(k[0], (8, 57)))  # x of "no obstacle" and more
-    batch = Transition(obs=obs, action=jax.random.uniform(k[1], (8, 18)), reward=jnp.ones(8), discount=jnp.ones(8),
-                       next_obs=obs)
+    obs = jnp.where(
+        jnp.arange(57) % 3 == 0, 100.0, jax.random.normal(k[0], (8, 57))
+    )  # x of "no obstacle" and more
+    batch = Transition(
+        obs=obs,
+        action=jax.random.uniform(k[1], (8, 18)),
+        reward=jnp.ones(8),
+        discount=jnp.ones(8),
+        next_obs=obs,
+    )
 
     def loss_and_grads():
         (loss, _), grads = jax.value_and_grad(agent.loss, has_aux=True)(state.params, state, batch)
@@ -100,7 +109,9 @@ def test_loss_is_the_mean_squared_bellman_error_against_the_target_v(small):
     batch = batch_of()
     q, _ = agent.q(state.params, batch.obs, batch.action)
     v_next = agent.value.apply(state.target_value, batch.next_obs)[:, 0]
-    expected = np.mean((np.asarray(q) - (np.arange(5.0) + np.asarray(batch.discount) * np.asarray(v_next))) ** 2)
+    expected = np.mean(
+        (np.asarray(q) - (np.arange(5.0) + np.asarray(batch.discount) * np.asarray(v_next))) ** 2
+    )
     loss, _ = agent.loss(state.params, state, batch)
     np.testing.assert_allclose(loss, expected, rtol=1e-5)
     # the online V is not the target: the same loss with it differs
@@ -114,7 +125,9 @@ def test_update_lowers_the_loss_and_moves_the_target_v_by_tau(small):
     update = jax.jit(agent.update)
     new, metrics = update(state, batch, jax.random.PRNGKey(0))
     assert set(metrics) == {"train/critic_loss", "train/q", "train/v"}
-    np.testing.assert_allclose(metrics["train/critic_loss"], agent.loss(state.params, state, batch)[0], rtol=1e-6)
+    np.testing.assert_allclose(
+        metrics["train/critic_loss"], agent.loss(state.params, state, batch)[0], rtol=1e-6
+    )
     assert all(np.isfinite(float(x)) for x in metrics.values())
     expected = jax.tree.map(lambda t, o: 0.5 * t + 0.5 * o, state.target_value, new.params["value"])
     jax.tree.map(lambda a, b: np.testing.assert_allclose(a, b, rtol=1e-6), new.target_value, expected)
@@ -125,8 +138,9 @@ def test_update_lowers_the_loss_and_moves_the_target_v_by_tau(small):
 
 def test_naf_learns_the_best_action_of_a_bandit(bandit):
     """The whole loop (acting, noise, buffer, updates) on a problem with a known answer."""
-    cfg = dataclasses.replace(naf.PRESETS["naf_report"], learning_starts=64, batch_size=64, ou_sigma=0.3,
-                              gamma=0.9, tau=0.05)
+    cfg = dataclasses.replace(
+        naf.PRESETS["naf_report"], learning_starts=64, batch_size=64, ou_sigma=0.3, gamma=0.9, tau=0.05
+    )
     env, agent = bandit, naf.NAF(cfg, 3, 2)
     state = offpolicy.init(cfg, env, agent, 16, jax.random.PRNGKey(0))
     state, metrics = offpolicy.make_epoch(cfg, env, agent, "raw41", 200)(state)  # one epoch: one compile
@@ -136,10 +150,19 @@ def test_naf_learns_the_best_action_of_a_bandit(bandit):
     assert {"train/critic_loss", "train/q", "train/v"} <= set(metrics)
 
 
-@pytest.mark.parametrize("field, value", [
-    ("lr", 0.0), ("tau", 0.0), ("tau", 1.5), ("value_hidden", ()), ("action_hidden", (32, 0)), ("l_hidden", ()),
-    ("batch_size", 0), ("gamma", 1.5),
-])
+@pytest.mark.parametrize(
+    "field, value",
+    [
+        ("lr", 0.0),
+        ("tau", 0.0),
+        ("tau", 1.5),
+        ("value_hidden", ()),
+        ("action_hidden", (32, 0)),
+        ("l_hidden", ()),
+        ("batch_size", 0),
+        ("gamma", 1.5),
+    ],
+)
 def test_config_errors_name_the_field(field, value):
     with pytest.raises(ValueError, match=f"algo.{field}"):
         dataclasses.replace(naf.PRESETS["naf"], **{field: value})
@@ -161,8 +184,18 @@ def test_policy_params_are_the_action_mlp_and_export(tmp_path, layer_norm):
     layers, norms = flax_mlp_layers(jax.device_get(params))
     assert len(layers) == 4 and (norms is not None) == layer_norm
     obs = np.random.default_rng(0).normal(size=(6, 41)).astype(np.float32)
-    expected = MLP(cfg.action_hidden, 18, output="sigmoid", layer_norm=layer_norm).apply(params, jnp.asarray(obs))
+    expected = MLP(cfg.action_hidden, 18, output="sigmoid", layer_norm=layer_norm).apply(
+        params, jnp.asarray(obs)
+    )
     np.testing.assert_allclose(agent.policy(params, jnp.asarray(obs)), expected, rtol=1e-6)
-    save_policy(tmp_path / "naf.npz", layers, layer_norms=norms, algo="naf", obs_layout="raw41", activation="relu",
-                output="sigmoid", env={})
+    save_policy(
+        tmp_path / "naf.npz",
+        layers,
+        layer_norms=norms,
+        algo="naf",
+        obs_layout="raw41",
+        activation="relu",
+        output="sigmoid",
+        env={},
+    )
     np.testing.assert_allclose(load_policy(tmp_path / "naf.npz")(obs), expected, atol=1e-5)

@@ -18,11 +18,20 @@ NOTEBOOK = ROOT / "notebooks" / "quickstart.ipynb"
 # episodes: the rollout's and the training's programs are test_env's and test_training's, so that
 # they compile once in the session (the compile cache)
 assert TINY["num_envs"] == NUM_ENVS
-SMALL = dict(NUM_ENVS=NUM_ENVS, ROLLOUT_STEPS=20, TOTAL_STEPS=TINY["total_steps"],
-             STEPS_PER_EPOCH=TINY["steps_per_epoch"], LEARNING_STARTS=TINY_ALGO["learning_starts"],
-             BATCH_SIZE=TINY_ALGO["batch_size"], REPLAY_SIZE=TINY_ALGO["replay_size"],
-             LAYER_NORM=TINY_ALGO["layer_norm"], MIRROR=TINY_ALGO["mirror"], EVAL_ENVS=TINY["eval_envs"],
-             EVAL_EPISODE_STEPS=TINY["eval_episode_steps"][0], EPISODES=2)
+SMALL = dict(
+    NUM_ENVS=NUM_ENVS,
+    ROLLOUT_STEPS=20,
+    TOTAL_STEPS=TINY["total_steps"],
+    STEPS_PER_EPOCH=TINY["steps_per_epoch"],
+    LEARNING_STARTS=TINY_ALGO["learning_starts"],
+    BATCH_SIZE=TINY_ALGO["batch_size"],
+    REPLAY_SIZE=TINY_ALGO["replay_size"],
+    LAYER_NORM=TINY_ALGO["layer_norm"],
+    MIRROR=TINY_ALGO["mirror"],
+    EVAL_ENVS=TINY["eval_envs"],
+    EVAL_EPISODE_STEPS=TINY["eval_episode_steps"][0],
+    EPISODES=2,
+)
 
 
 def _parameters_cell(nb) -> int:
@@ -45,9 +54,13 @@ def test_runs_top_to_bottom_at_small_sizes(tmp_path, cache_env):
     assert set(SMALL) | {"RUN_DIR"} <= defined  # every override replaces a parameter (papermill-style)
     run_dir = tmp_path / "run"
     injected = [f"{k} = {v!r}" for k, v in {**SMALL, "RUN_DIR": str(run_dir)}.items()]
-    injected.append(f"import sys; assert sys.executable == {sys.executable!r}, sys.executable  # this interpreter")
+    injected.append(
+        f"import sys; assert sys.executable == {sys.executable!r}, sys.executable  # this interpreter"
+    )
     nb.cells.insert(index + 1, nbformat.v4.new_code_cell("\n".join(injected)))
-    client = nbclient.NotebookClient(nb, timeout=300, kernel_name="python3", resources={"metadata": {"path": str(ROOT)}})
+    client = nbclient.NotebookClient(
+        nb, timeout=300, kernel_name="python3", resources={"metadata": {"path": str(ROOT)}}
+    )
     client.execute(env=cache_env)  # raises CellExecutionError naming the cell that failed
 
     policy = load_policy(run_dir / "policy.npz")
@@ -57,7 +70,9 @@ def test_runs_top_to_bottom_at_small_sizes(tmp_path, cache_env):
     text = "".join(o.get("text", "") for o in outputs if o.output_type == "stream" and o.name == "stdout")
     assert f"{SMALL['ROLLOUT_STEPS']} steps of {SMALL['NUM_ENVS']} envs" in text
     [runner] = [c for c in nb.cells if "run.main(" in c.source]
-    runner_text = "".join(o.get("text", "") for o in runner.outputs if o.output_type == "stream" and o.name == "stdout")
+    runner_text = "".join(
+        o.get("text", "") for o in runner.outputs if o.output_type == "stream" and o.name == "stdout"
+    )
     *episodes, summary = [json.loads(line) for line in runner_text.splitlines() if line.startswith("{")]
     assert summary["summary"] is True and summary["episodes"] == SMALL["EPISODES"]
     assert [e["seed"] for e in episodes] == list(range(SMALL["EPISODES"]))

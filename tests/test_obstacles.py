@@ -47,8 +47,13 @@ def test_obstacles_2017_leaves_the_global_rng_alone():
 
 
 def test_obstacle_counts():
-    assert [num_obstacles(0, 10), num_obstacles(1, 3), num_obstacles(2, 10), num_obstacles(1, 2),
-            num_obstacles(2, 50)] == [0, 3, 10, 2, 20]
+    assert [
+        num_obstacles(0, 10),
+        num_obstacles(1, 3),
+        num_obstacles(2, 10),
+        num_obstacles(1, 2),
+        num_obstacles(2, 50),
+    ] == [0, 3, 10, 2, 20]
 
 
 def test_sampler_distributions_match_the_spec():

@@ -9,9 +9,19 @@ ROOT = Path(__file__).resolve().parent.parent
 
 
 def test_multidevice_suite_passes_on_four_cpu_devices(cache_env):
-    env = {**cache_env, "XLA_FLAGS": "--xla_force_host_platform_device_count=4", "JAX_PLATFORMS": "cpu",
-           "L2R_MULTIDEVICE": "1"}
-    out = subprocess.run([sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", "tests/multidevice"],
-                         cwd=ROOT, env=env, capture_output=True, text=True, timeout=1500)
+    env = {
+        **cache_env,
+        "XLA_FLAGS": "--xla_force_host_platform_device_count=4",
+        "JAX_PLATFORMS": "cpu",
+        "L2R_MULTIDEVICE": "1",
+    }
+    out = subprocess.run(
+        [sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", "tests/multidevice"],
+        cwd=ROOT,
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=1500,
+    )
     assert out.returncode == 0, out.stdout[-6000:] + out.stderr[-3000:]
     assert " passed" in out.stdout and "failed" not in out.stdout and "skipped" not in out.stdout

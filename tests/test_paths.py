@@ -24,8 +24,10 @@ def grid(model, muscle, n, beyond=0.0):
     """Poses over the muscle's crossed coordinates: the ligaments' ranges widened by ``beyond`` rad."""
     coords = pathfit.crossed_coordinates(model, muscle)
     ranges = pathfit.joint_ranges(model)
-    axes = np.meshgrid(*(np.linspace(ranges[c][0] - beyond + 1.1e-3, ranges[c][1] + beyond - 2.3e-3, n)
-                         for c in coords), indexing="ij")
+    axes = np.meshgrid(
+        *(np.linspace(ranges[c][0] - beyond + 1.1e-3, ranges[c][1] + beyond - 2.3e-3, n) for c in coords),
+        indexing="ij",
+    )
     return {c: a.ravel() for c, a in zip(coords, axes)}
 
 
@@ -45,10 +47,14 @@ def test_numpy_geometry_is_opensims_beyond_the_ranges_too(model):
     statics = OsimStatics()
     for mus in model.muscles[:9]:
         q = grid(model, mus, 9, beyond=0.1)
-        np.testing.assert_allclose(osim.path_length(model, mus, q), statics.path_lengths(mus.name, q), atol=1e-9)
+        np.testing.assert_allclose(
+            osim.path_length(model, mus, q), statics.path_lengths(mus.name, q), atol=1e-9
+        )
         arms = statics.moment_arms(mus.name, q)
         for c in q:
-            np.testing.assert_allclose(osim.path_moment_arm(model, mus, q, c), arms[c], atol=1e-8, err_msg=mus.name)
+            np.testing.assert_allclose(
+                osim.path_moment_arm(model, mus, q, c), arms[c], atol=1e-8, err_msg=mus.name
+            )
 
 
 def test_the_vasti_arm_beyond_the_knee_range_is_not_the_length_slope(model):
@@ -56,8 +62,10 @@ def test_the_vasti_arm_beyond_the_knee_range_is_not_the_length_slope(model):
     vasti = next(m for m in model.muscles if m.name == "vasti_r")
     q = {"knee_angle_r": np.array([-2.3])}
     h = 1e-6
-    slope = (osim.path_length(model, vasti, {"knee_angle_r": q["knee_angle_r"] + h})
-             - osim.path_length(model, vasti, {"knee_angle_r": q["knee_angle_r"] - h})) / (2 * h)
+    slope = (
+        osim.path_length(model, vasti, {"knee_angle_r": q["knee_angle_r"] + h})
+        - osim.path_length(model, vasti, {"knee_angle_r": q["knee_angle_r"] - h})
+    ) / (2 * h)
     assert abs(osim.path_moment_arm(model, vasti, q, "knee_angle_r")[0] + slope[0]) > 0.01
 
 
@@ -126,6 +134,17 @@ def test_stored_data_round_trips_and_bad_data_is_refused(model):
     with pytest.raises(ValueError, match="do not hold"):
         paths.MusclePath.parse(path.coordinates, path.switch, path.numerics()[:-1])
     with pytest.raises(ValueError, match="must be among"):
-        paths.PathPolynomials.from_paths([paths.MusclePath(("lumbar_extension",), None, 2, np.zeros(0),
-                                                           np.zeros((1, 1)), np.ones((1, 1)), np.zeros((1, 3)),
-                                                           np.zeros((1, 1, 3)))])
+        paths.PathPolynomials.from_paths(
+            [
+                paths.MusclePath(
+                    ("lumbar_extension",),
+                    None,
+                    2,
+                    np.zeros(0),
+                    np.zeros((1, 1)),
+                    np.ones((1, 1)),
+                    np.zeros((1, 3)),
+                    np.zeros((1, 1, 3)),
+                )
+            ]
+        )

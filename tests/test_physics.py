@@ -44,7 +44,9 @@ def test_fibers_after_the_first_step_are_opensims(env):
     lopt = env.stepper.physics.muscles.optimal_fiber_length
     slack = np.isin(np.arange(9), [0, 6, 7, 8])
     error = np.abs(fiber[:9] - opensim) / lopt[:9]
-    assert np.all(error[~slack] < 0.005) and np.all(error[slack] < 0.03), error  # and 1e-4 m rounding of the spec
+    assert np.all(error[~slack] < 0.005) and np.all(error[slack] < 0.03), (
+        error
+    )  # and 1e-4 m rounding of the spec
     np.testing.assert_allclose(fiber[9:], fiber[:9], rtol=1e-9)  # left as right
 
 
@@ -65,8 +67,9 @@ def test_fibers_after_the_first_step_against_the_reference_env(env):
         env.step(a)
         theirs = np.array([muscles.get(i).getFiberLength(ref._state) for i in range(18)])
         np.testing.assert_allclose(env.data.userdata[physics.FIBER_LENGTH], theirs, atol=0.03 * lopt.min())
-        np.testing.assert_allclose(env.activations(), [muscles.get(i).getActivation(ref._state) for i in range(18)],
-                                   atol=5e-3)  # measured 7.2e-4 (a Runge-Kutta step of 2.5 ms)
+        np.testing.assert_allclose(
+            env.activations(), [muscles.get(i).getActivation(ref._state) for i in range(18)], atol=5e-3
+        )  # measured 7.2e-4 (a Runge-Kutta step of 2.5 ms)
 
 
 def test_settings_are_checked():

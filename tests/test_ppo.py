@@ -22,19 +22,33 @@ from l2r_jax.envs.task import EnvConfig
 from l2r_jax.policy import load_policy, save_policy
 from l2r_jax.training import checkpoints, config, logs, loop, run_folder
 
-TINY = dataclasses.replace(ppo.PRESETS["ppo_report"], unroll_length=5, batch_size=4, num_minibatches=2,
-                           num_updates_per_batch=1)
+TINY = dataclasses.replace(
+    ppo.PRESETS["ppo_report"], unroll_length=5, batch_size=4, num_minibatches=2, num_updates_per_batch=1
+)
 NUM_ENVS = 4
 WARMUP = 2 * NUM_ENVS  # env steps of the driver's normalizer warm-up
 BONUS = 0.01  # m per env step survived, the driver's alive bonus
 EPISODE = 20  # control steps
-ENV_SETTINGS = {"difficulty": 0, "max_obstacles": 3, "obs": "transformed57", "frame_skip": 2, "quirks_2017": True,
-                "max_episode_steps": EPISODE, "physics_precision": "float32", "physics": "opensim", "timestep": None,
-                "solver_iterations": None, "ls_iterations": None, "model_path": None}
+ENV_SETTINGS = {
+    "difficulty": 0,
+    "max_obstacles": 3,
+    "obs": "transformed57",
+    "frame_skip": 2,
+    "quirks_2017": True,
+    "max_episode_steps": EPISODE,
+    "physics_precision": "float32",
+    "physics": "opensim",
+    "timestep": None,
+    "solver_iterations": None,
+    "ls_iterations": None,
+    "model_path": None,
+}
 
 
 def finite(tree):
-    return all(bool(jnp.all(jnp.isfinite(x))) for x in jax.tree.leaves(tree) if jnp.issubdtype(x.dtype, jnp.inexact))
+    return all(
+        bool(jnp.all(jnp.isfinite(x))) for x in jax.tree.leaves(tree) if jnp.issubdtype(x.dtype, jnp.inexact)
+    )
 
 
 @pytest.fixture(scope="module")
@@ -46,15 +60,26 @@ def driver_config(run_dir, **overrides):
     """train.py's path on transformed57 with frame skip 2: the warm-up (8 env steps), then 3
     brax epochs (eval every 120, checkpoints every 80 env steps) of 2 updates; episodes of 20
     control steps = 10 env steps; the alive bonus."""
-    return config.TrainConfig(algo=dataclasses.replace(TINY, normalizer_warmup=2, alive_bonus=BONUS),
-                              env=EnvConfig(obs="transformed57", frame_skip=2, max_episode_steps=EPISODE),
-                                num_envs=NUM_ENVS, total_steps=200, checkpoint_every=80, eval_every=120, eval_envs=2,
-                                eval_episode_steps=(EPISODE,), progress=False, run_dir=str(run_dir), **overrides)
+    return config.TrainConfig(
+        algo=dataclasses.replace(TINY, normalizer_warmup=2, alive_bonus=BONUS),
+        env=EnvConfig(obs="transformed57", frame_skip=2, max_episode_steps=EPISODE),
+        num_envs=NUM_ENVS,
+        total_steps=200,
+        checkpoint_every=80,
+        eval_every=120,
+        eval_envs=2,
+        eval_episode_steps=(EPISODE,),
+        progress=False,
+        run_dir=str(run_dir),
+        **overrides,
+    )
 
 
 def checkpointed_params(run_dir, steps):
     with ocp.CheckpointManager((run_dir / "checkpoints").absolute()) as manager:
-        return checkpoints.restore(manager, steps, lambda: {"params": ppo.init_params(TINY, 57), "wall_s": 0.0})["params"]
+        return checkpoints.restore(
+            manager, steps, lambda: {"params": ppo.init_params(TINY, 57), "wall_s": 0.0}
+        )["params"]
 
 
 @pytest.fixture(scope="module")
@@ -80,14 +105,21 @@ def runs(tmp_path_factory, compile_cache):
         first = logs.read_metrics(run_dir)
         mp.setattr(ppo, "train_ppo", train_spy)
         # eval_at (not a setting of the run: a resume may add it) at the resume's first epoch end
-        loop.train(dataclasses.replace(driver_config(run_dir), resume=str(run_dir), run_dir=None, total_steps=400,
-                                           eval_at=(WARMUP + 320,)))
+        loop.train(
+            dataclasses.replace(
+                driver_config(run_dir),
+                resume=str(run_dir),
+                run_dir=None,
+                total_steps=400,
+                eval_at=(WARMUP + 320,),
+            )
+        )
     return run_dir, first, seen, warmups
 
 
 def test_a_fresh_run_fits_the_normalizer_to_the_warm_up_steps_first(runs):
     """Once, on the fresh run only (the resume starts from its checkpoint's normalizer)."""
-    (normalizer, policy, value), = runs[3]
+    ((normalizer, policy, value),) = runs[3]
     assert int(normalizer.count.lo) == WARMUP and normalizer.mean.shape == (57,)
     assert 0.65 < float(normalizer.mean[1]) < 1.0  # pelvis y (m) of standing and falling bodies
     assert float(normalizer.std[1]) > 0 and float(normalizer.std[1]) != 1.0  # the initial state's std is 1
@@ -103,19 +135,26 @@ def test_train_py_path_logs_evaluates_and_checkpoints_like_ddpg(runs):
     for r in rows:
         for key in ("perf/env_steps_per_s", *(f"train/{k}" for k in ppo.LOSSES)):
             assert np.isfinite(r[key]), key
-    assert 0 < rows[-1]["train/steps"] <= EPISODE and rows[-1]["train/steps"] % 2 == 0  # control steps, 2 per env step
+    assert (
+        0 < rows[-1]["train/steps"] <= EPISODE and rows[-1]["train/steps"] % 2 == 0
+    )  # control steps, 2 per env step
     assert np.isfinite(rows[-1]["train/distance_m"]) and 0 < rows[-1][f"eval/steps_{EPISODE}"] <= EPISODE
     for r in rows:  # the training reward is the distance plus the bonus of every env step but a fall
         steps, bonus = r["train/steps"] / 2, r["train/episode_reward"] - r["train/distance_m"]
         assert BONUS * (steps - 1) - 1e-4 <= bonus <= BONUS * steps + 1e-6
-    assert {"config.json", "policy.npz", "policy_best.npz", "learning_curve.png", "tb"} <= {p.name for p in run_dir.iterdir()}
+    assert {"config.json", "policy.npz", "policy_best.npz", "learning_curve.png", "tb"} <= {
+        p.name for p in run_dir.iterdir()
+    }
 
 
 def test_resume_warm_starts_from_the_last_checkpoint_and_continues_the_log(runs):
     run_dir, first, seen = runs[:3]
     rows = logs.read_metrics(run_dir)
     end = WARMUP + 240
-    assert rows[:3] == first and [r["env_steps"] for r in rows[3:]] == [end + 80, end + 160]  # no second warm-up
+    assert rows[:3] == first and [r["env_steps"] for r in rows[3:]] == [
+        end + 80,
+        end + 160,
+    ]  # no second warm-up
     # eval_every=120 falls due at neither; eval_at adds end + 80, the last epoch evaluates anyway
     assert [r["env_steps"] for r in rows[3:] if f"eval/distance_m_{EPISODE}" in r] == [end + 80, end + 160]
     assert rows[3]["wall_s"] > first[-1]["wall_s"]
@@ -130,8 +169,9 @@ def test_resume_refuses_a_time_limit_the_run_has_used_up(runs):
     """As for DDPG (test_training): ``max_minutes`` counts the run's training time before the resume too."""
     run_dir = runs[0]
     before = run_files(run_dir)
-    cfg = dataclasses.replace(driver_config(run_dir), resume=str(run_dir), run_dir=None, total_steps=800,
-                              max_minutes=1e-6)
+    cfg = dataclasses.replace(
+        driver_config(run_dir), resume=str(run_dir), run_dir=None, total_steps=800, max_minutes=1e-6
+    )
     with pytest.raises(run_folder.RunDirError, match="max_minutes=1e-06 counts its whole training time"):
         loop.train(cfg)
     assert run_files(run_dir) == before
@@ -141,8 +181,15 @@ def test_exported_policy_acts_as_brax_deterministic_policy_mapped_to_0_1(runs):
     run_dir = runs[0]
     params = checkpointed_params(run_dir, WARMUP + 400)
     policy = load_policy(run_dir / "policy.npz", obs_layout="transformed57")
-    assert (policy.algo, policy.activation, policy.output, policy.env) == ("ppo", "tanh", "tanh01", ENV_SETTINGS)
-    assert policy.info["env_steps"] == WARMUP + 400 and len(policy.layers) == 3  # 2 hidden layers of 64 and the output
+    assert (policy.algo, policy.activation, policy.output, policy.env) == (
+        "ppo",
+        "tanh",
+        "tanh01",
+        ENV_SETTINGS,
+    )
+    assert (
+        policy.info["env_steps"] == WARMUP + 400 and len(policy.layers) == 3
+    )  # 2 hidden layers of 64 and the output
     np.testing.assert_allclose(policy.obs_mean, params[0].mean, rtol=1e-6)
     np.testing.assert_allclose(policy.obs_std, params[0].std, rtol=1e-6)
 
@@ -160,8 +207,13 @@ def test_export_without_normalization_writes_the_identity(tmp_path):
     from brax.training.acme import running_statistics
 
     params = (running_statistics.init_state(jnp.zeros(41)), nets.policy_network.init(jax.random.PRNGKey(0)))
-    save_policy(tmp_path / "p.npz", **ppo.policy_network(cfg, params), algo="ppo", obs_layout="raw41",
-                env={**ENV_SETTINGS, "obs": "raw41"})
+    save_policy(
+        tmp_path / "p.npz",
+        **ppo.policy_network(cfg, params),
+        algo="ppo",
+        obs_layout="raw41",
+        env={**ENV_SETTINGS, "obs": "raw41"},
+    )
     policy = load_policy(tmp_path / "p.npz")
     assert policy.activation == "swish" and (policy.obs_mean == 0).all() and (policy.obs_std == 1).all()
     obs = jax.random.normal(jax.random.PRNGKey(1), (16, 41)) * 3
@@ -171,13 +223,31 @@ def test_export_without_normalization_writes_the_identity(tmp_path):
 
 # -- configuration -----------------------------------------------------------------------------
 
-@pytest.mark.parametrize("field, value", [
-    ("policy_hidden", ()), ("value_hidden", (64, 0)), ("activation", "gelu"), ("gamma", 0.0), ("gamma", 1.5),
-    ("gae_lambda", -0.1), ("learning_rate", 0.0), ("clipping_epsilon", 0.0), ("reward_scale", -1.0),
-    ("entropy_cost", -1e-3), ("max_grad_norm", -1.0), ("vf_loss_coefficient", -0.5), ("unroll_length", 0),
-    ("batch_size", 0), ("num_minibatches", 0), ("num_updates_per_batch", 0), ("normalizer_warmup", -1),
-    ("alive_bonus", -0.01), ("fall_penalty", -1.0),
-])
+
+@pytest.mark.parametrize(
+    "field, value",
+    [
+        ("policy_hidden", ()),
+        ("value_hidden", (64, 0)),
+        ("activation", "gelu"),
+        ("gamma", 0.0),
+        ("gamma", 1.5),
+        ("gae_lambda", -0.1),
+        ("learning_rate", 0.0),
+        ("clipping_epsilon", 0.0),
+        ("reward_scale", -1.0),
+        ("entropy_cost", -1e-3),
+        ("max_grad_norm", -1.0),
+        ("vf_loss_coefficient", -0.5),
+        ("unroll_length", 0),
+        ("batch_size", 0),
+        ("num_minibatches", 0),
+        ("num_updates_per_batch", 0),
+        ("normalizer_warmup", -1),
+        ("alive_bonus", -0.01),
+        ("fall_penalty", -1.0),
+    ],
+)
 def test_bad_values_are_refused_by_name(field, value):
     with pytest.raises(ValueError, match=rf"^algo\.{field} "):
         dataclasses.replace(ppo.PRESETS["ppo"], **{field: value})
@@ -185,12 +255,28 @@ def test_bad_values_are_refused_by_name(field, value):
 
 def test_presets():
     report, big = ppo.PRESETS["ppo_report"], ppo.PRESETS["ppo"]
-    assert (report.policy_hidden, report.value_hidden, report.gamma, report.gae_lambda) == ((64, 64), (64, 64), 0.99,
-                                                                                           0.95)
+    assert (report.policy_hidden, report.value_hidden, report.gamma, report.gae_lambda) == (
+        (64, 64),
+        (64, 64),
+        0.99,
+        0.95,
+    )
     assert report.batch_size * report.unroll_length == 64 and report.steps_per_update == 2048
-    assert (big.unroll_length, big.num_minibatches, big.num_updates_per_batch, big.entropy_cost) == (20, 16, 4, 0.0)
-    assert big.steps_per_update == 81_920 and all(big.sequences_per_update % n == 0 for n in (1024, 2048, 4096))
-    assert (report.normalizer_warmup, big.normalizer_warmup, report.alive_bonus, big.alive_bonus) == (0, 100, 0, 0.02)
+    assert (big.unroll_length, big.num_minibatches, big.num_updates_per_batch, big.entropy_cost) == (
+        20,
+        16,
+        4,
+        0.0,
+    )
+    assert big.steps_per_update == 81_920 and all(
+        big.sequences_per_update % n == 0 for n in (1024, 2048, 4096)
+    )
+    assert (report.normalizer_warmup, big.normalizer_warmup, report.alive_bonus, big.alive_bonus) == (
+        0,
+        100,
+        0,
+        0.02,
+    )
     with pytest.raises(ValueError, match="algo.normalizer_warmup .* 0 without algo.normalize_obs"):
         dataclasses.replace(big, normalize_obs=False)
     from omegaconf import OmegaConf  # train.py's Hydra configs hand lists back: still the same config
@@ -199,7 +285,9 @@ def test_presets():
 
 
 def test_train_refuses_settings_brax_cannot_run(raw_env):
-    with pytest.raises(ValueError, match=r"num_envs=3 must divide algo.batch_size \* algo.num_minibatches = 4 \* 2"):
+    with pytest.raises(
+        ValueError, match=r"num_envs=3 must divide algo.batch_size \* algo.num_minibatches = 4 \* 2"
+    ):
         ppo.train_ppo(raw_env, None, TINY, num_envs=3, total_steps=100)
     with pytest.raises(ValueError, match="eval_env needs auto_reset=False"):
         ppo.train_ppo(raw_env, raw_env, TINY, num_envs=4, total_steps=100)

@@ -14,20 +14,48 @@ from l2r_jax.opensim import reference
 from l2r_jax.opensim.reference import OsimStatics, ReferenceEnv
 
 # The spec's initial observation, measured in OpenSim 4.6 (m, rad; velocities 0).
-INITIAL_OBS = np.array([
-    -0.05, 0.0, 0.91, 0.0, 0.0, 0.0,  # pelvis tilt, x, y; their speeds
-    *[0.0] * 12,  # hip, knee, ankle angles (r, l) and their speeds
-    -0.0697, 0.9708, 0.0, 0.0,  # centre of mass and its velocity
-    0.0072, 1.5366, 0.0, 0.91, -0.0965, 0.9964,  # head, pelvis, torso
-    0.008, -0.0274, 0.008, -0.0274, -0.1197, 0.023, -0.1197, 0.023,  # toes l, r; talus l, r
-    1.0, 1.0, 100.0, 0.0, 0.0,  # strengths left, right; no obstacle ahead
-])
+INITIAL_OBS = np.array(
+    [
+        -0.05,
+        0.0,
+        0.91,
+        0.0,
+        0.0,
+        0.0,  # pelvis tilt, x, y; their speeds
+        *[0.0] * 12,  # hip, knee, ankle angles (r, l) and their speeds
+        -0.0697,
+        0.9708,
+        0.0,
+        0.0,  # centre of mass and its velocity
+        0.0072,
+        1.5366,
+        0.0,
+        0.91,
+        -0.0965,
+        0.9964,  # head, pelvis, torso
+        0.008,
+        -0.0274,
+        0.008,
+        -0.0274,
+        -0.1197,
+        0.023,
+        -0.1197,
+        0.023,  # toes l, r; talus l, r
+        1.0,
+        1.0,
+        100.0,
+        0.0,
+        0.0,  # strengths left, right; no obstacle ahead
+    ]
+)
 ZEROS = np.zeros(18)
 
 
 @pytest.fixture(scope="module")
 def opensim():
-    return pytest.importorskip("opensim", reason="OpenSim 4.6 is the reference: pip install -e '.[reference]'")
+    return pytest.importorskip(
+        "opensim", reason="OpenSim 4.6 is the reference: pip install -e '.[reference]'"
+    )
 
 
 @pytest.fixture(scope="module")
@@ -134,14 +162,17 @@ def test_standing_contact_is_the_spec_measurement(statics):
     for side in "rl":
         np.testing.assert_allclose(contact[side]["force"], [297.0, 487.0], rtol=0.02)
         np.testing.assert_allclose(contact[side]["penetration"], [0.028, 0.039], atol=5e-4)
-        np.testing.assert_allclose(contact[side]["force"], 4 / 3 * k * 0.05**0.5 * contact[side]["penetration"]**1.5,
-                                   rtol=1e-6)
+        np.testing.assert_allclose(
+            contact[side]["force"], 4 / 3 * k * 0.05**0.5 * contact[side]["penetration"] ** 1.5, rtol=1e-6
+        )
 
 
 def test_ligament_torques_follow_the_spec_formula(statics, osim_path):
     """20 N m/deg beyond the range and its 10 deg transition, 0 inside; 0.25 N m s/deg damping."""
     q = np.deg2rad([135.0, 60.0, -45.0])
-    np.testing.assert_allclose(statics.ligament_torques("hip_flexion_r", q, 0.0), [-300.0, 0.0, 300.0], rtol=0.01)
+    np.testing.assert_allclose(
+        statics.ligament_torques("hip_flexion_r", q, 0.0), [-300.0, 0.0, 300.0], rtol=0.01
+    )
     damped = statics.ligament_torques("knee_angle_l", np.deg2rad([-160.0, -160.0]), [0.0, 1.0])
     assert damped[0] - damped[1] == pytest.approx(0.25 * np.rad2deg(1.0), rel=0.01)  # N m at 1 rad/s
     assert reference.ligament_torques("ankle_angle_r", 0.0, 0.0, osim_path=osim_path) == 0.0  # shared model
@@ -153,8 +184,10 @@ def test_hamstrings_moment_arm_is_minus_the_path_length_slope(statics):
     assert set(arms) == {"knee_angle_r", "hip_flexion_r"} and arms["knee_angle_r"].shape == (21,)
     assert np.all(arms["knee_angle_r"] < 0) and np.all(arms["hip_flexion_r"] < 0)  # knee flexor, hip extensor
     h = 1e-5
-    slope = (statics.path_lengths("hamstrings_r", {"knee_angle_r": knee + h, "hip_flexion_r": 0.5})
-             - statics.path_lengths("hamstrings_r", {"knee_angle_r": knee - h, "hip_flexion_r": 0.5})) / (2 * h)
+    slope = (
+        statics.path_lengths("hamstrings_r", {"knee_angle_r": knee + h, "hip_flexion_r": 0.5})
+        - statics.path_lengths("hamstrings_r", {"knee_angle_r": knee - h, "hip_flexion_r": 0.5})
+    ) / (2 * h)
     np.testing.assert_allclose(arms["knee_angle_r"], -slope, atol=1e-6)
 
 

@@ -34,14 +34,20 @@ def tabulate(monkeypatch, capsys):
             code = e.code
         out = capsys.readouterr()
         return code, out.out, out.err
+
     return run
 
 
 def test_a_budgets_cell_is_the_first_evaluation_at_or_after_it(tmp_path, tabulate):
-    run = run_dir(tmp_path / "seed0", "100,10,5,1.5,80,1.5\n"  # evaluated at 100
-                                      "150,15,5,,,\n"          # not evaluated
-                                      "250,25,5,2.0,500,3.0\n")  # the first evaluation after 200
-    code, out, err = tabulate("--out", str(tmp_path / "out"), "--budgets", "100", "200", "400", "--tabulate", run)
+    run = run_dir(
+        tmp_path / "seed0",
+        "100,10,5,1.5,80,1.5\n"  # evaluated at 100
+        "150,15,5,,,\n"  # not evaluated
+        "250,25,5,2.0,500,3.0\n",
+    )  # the first evaluation after 200
+    code, out, err = tabulate(
+        "--out", str(tmp_path / "out"), "--budgets", "100", "200", "400", "--tabulate", run
+    )
     assert code == 0, err
     assert "| seed0 | 1.50 / 80 (1.50) at 10 s | 2.00 / 500 (3.00) at 25 s | not reached |" in out
     assert "| report: DDPG (state transform) |" in out
@@ -49,12 +55,24 @@ def test_a_budgets_cell_is_the_first_evaluation_at_or_after_it(tmp_path, tabulat
     assert [c and c["env_steps"] for c in cells] == [100, 250, None]
 
 
-@pytest.mark.parametrize("args, message", [
-    (lambda tmp: ["--tabulate", run_dir(tmp / "a" / "seed0"), str(tmp / "a")], "has no metrics.csv (not a run dir)"),
-    (lambda tmp: ["--tabulate", run_dir(tmp / "a" / "seed0"), run_dir(tmp / "b" / "seed0")],
-     "run dirs of the same name would share a row's name"),
-    (lambda tmp: ["--run", "algo=ddpg", "--tabulate", run_dir(tmp / "a" / "seed0")], "trains nothing: leave out --run"),
-], ids=["not a run dir", "same names", "with --run"])
+@pytest.mark.parametrize(
+    "args, message",
+    [
+        (
+            lambda tmp: ["--tabulate", run_dir(tmp / "a" / "seed0"), str(tmp / "a")],
+            "has no metrics.csv (not a run dir)",
+        ),
+        (
+            lambda tmp: ["--tabulate", run_dir(tmp / "a" / "seed0"), run_dir(tmp / "b" / "seed0")],
+            "run dirs of the same name would share a row's name",
+        ),
+        (
+            lambda tmp: ["--run", "algo=ddpg", "--tabulate", run_dir(tmp / "a" / "seed0")],
+            "trains nothing: leave out --run",
+        ),
+    ],
+    ids=["not a run dir", "same names", "with --run"],
+)
 def test_bad_arguments_are_refused_before_anything_is_written(tmp_path, tabulate, args, message):
     code, out, err = tabulate("--out", str(tmp_path / "out"), *args(tmp_path))
     assert code == 2

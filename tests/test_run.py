@@ -20,18 +20,35 @@ from l2r_jax.run import main, make_env, policy_observation, run_episode, run_epi
 ROOT = Path(__file__).resolve().parent.parent
 # subprocess.run forks and execs at once: safe, though JAX (once initialized) warns of any fork.
 pytestmark = pytest.mark.filterwarnings("ignore:os.fork\\(\\) was called:RuntimeWarning")
-ROUND2 = {"difficulty": 2, "max_obstacles": 10, "quirks_2017": True, "max_episode_steps": 1000, "physics": "opensim"}
+ROUND2 = {
+    "difficulty": 2,
+    "max_obstacles": 10,
+    "quirks_2017": True,
+    "max_episode_steps": 1000,
+    "physics": "opensim",
+}
 FRAME_SKIP = 2
 
 
-def random_policy(path, obs_layout="transformed57", frame_skip=FRAME_SKIP, env=None, seed=0, scale=1.0, hidden=32):
+def random_policy(
+    path, obs_layout="transformed57", frame_skip=FRAME_SKIP, env=None, seed=0, scale=1.0, hidden=32
+):
     """A tanh MLP, weights N(0, scale^2 / fan_in), output bias logit(0.1): it stands 1.2-1.5 s."""
     rng = np.random.default_rng(seed)
     n = OBS_LAYOUTS[obs_layout]
-    layers = [(rng.normal(0, scale / math.sqrt(n), (n, hidden)), np.zeros(hidden)),
-              (rng.normal(0, scale / math.sqrt(hidden), (hidden, 18)), np.full(18, -2.2))]
-    save_policy(path, layers, algo="test", obs_layout=obs_layout, activation="tanh", output="sigmoid",
-                env={**ROUND2, "frame_skip": frame_skip, **(env or {})})
+    layers = [
+        (rng.normal(0, scale / math.sqrt(n), (n, hidden)), np.zeros(hidden)),
+        (rng.normal(0, scale / math.sqrt(hidden), (hidden, 18)), np.full(18, -2.2)),
+    ]
+    save_policy(
+        path,
+        layers,
+        algo="test",
+        obs_layout=obs_layout,
+        activation="tanh",
+        output="sigmoid",
+        env={**ROUND2, "frame_skip": frame_skip, **(env or {})},
+    )
     return load_policy(path)
 
 
@@ -60,16 +77,33 @@ def test_transformed57_is_the_shared_transform():
             raw = prev + rng.normal(0, 0.01, prev.shape)
             raw[1] = x
             got = policy_observation("transformed57", raw, prev, env)
-            np.testing.assert_array_equal(got, transformed_observation(np, raw, prev, env.obstacles, env.active))
+            np.testing.assert_array_equal(
+                got, transformed_observation(np, raw, prev, env.obstacles, env.active)
+            )
             seen.add(tuple(got[48:57:3] == 100.0))  # which of the three obstacle rows are padding
             prev = raw
-        assert seen == ({(False,) * 3, (False, False, True), (False, True, True), (True,) * 3}
-                        if env.n_slots else {(True,) * 3})
+        assert seen == (
+            {(False,) * 3, (False, False, True), (False, True, True), (True,) * 3}
+            if env.n_slots
+            else {(True,) * 3}
+        )
 
 
 def test_cli_prints_one_line_per_episode_and_a_summary(policy_files, capsys):
-    assert main([str(policy_files["transformed57"]), "--episodes", "2", "--seed", "7",
-                 "--max-episode-steps", "30"]) == 0
+    assert (
+        main(
+            [
+                str(policy_files["transformed57"]),
+                "--episodes",
+                "2",
+                "--seed",
+                "7",
+                "--max-episode-steps",
+                "30",
+            ]
+        )
+        == 0
+    )
     *episodes, summary = _lines(capsys.readouterr().out)
     assert [e["episode"] for e in episodes] == [0, 1] and [e["seed"] for e in episodes] == [7, 8]
     for e in episodes:
@@ -104,8 +138,15 @@ def test_cli_runs_a_policy_on_its_own_physics_and_warns_on_another(tmp_path, pol
     """A policy file records its physics; one from before the setting was trained on "mujoco"."""
     policy = load_policy(policy_files["raw41"])
     older = {k: v for k, v in policy.env.items() if k != "physics"}
-    save_policy(tmp_path / "old.npz", list(policy.layers), algo="test", obs_layout="raw41", activation="tanh",
-                output="sigmoid", env=older)
+    save_policy(
+        tmp_path / "old.npz",
+        list(policy.layers),
+        algo="test",
+        obs_layout="raw41",
+        activation="tanh",
+        output="sigmoid",
+        env=older,
+    )
     assert main([str(tmp_path / "old.npz"), "--max-episode-steps", "3"]) == 0
     captured = capsys.readouterr()
     assert _lines(captured.out)[-1]["physics"] == "mujoco" and "warning" not in captured.err
@@ -148,13 +189,24 @@ def test_cli_refuses_bad_files_with_one_line_and_exit_2(tmp_path, policy_files, 
     garbage.write_bytes(b"not a policy at all")
     truncated = tmp_path / "truncated.npz"
     truncated.write_bytes(policy_files["raw41"].read_bytes()[:200])
-    mismatched = _write_npz(tmp_path / "mismatched.npz", **{**good, "w0": good["w0"][:40]})  # 40 rows for 41 inputs
+    mismatched = _write_npz(
+        tmp_path / "mismatched.npz", **{**good, "w0": good["w0"][:40]}
+    )  # 40 rows for 41 inputs
     meta = json.loads(str(good["meta"]))
-    wrong_actions = _write_npz(tmp_path / "actions.npz", **{**good, "meta": np.array(json.dumps({**meta, "action_size": 17}))})
+    wrong_actions = _write_npz(
+        tmp_path / "actions.npz", **{**good, "meta": np.array(json.dumps({**meta, "action_size": 17}))}
+    )
     bad_env = tmp_path / "bad_env.npz"
     random_policy(bad_env, "raw41", env={"difficulty": 7})
-    cases = {garbage: "no zip header", truncated: "", mismatched: "w0 has shape", wrong_actions: "action_size",
-             bad_env: "difficulty", tmp_path / "missing.npz": "No such file", tmp_path: ""}
+    cases = {
+        garbage: "no zip header",
+        truncated: "",
+        mismatched: "w0 has shape",
+        wrong_actions: "action_size",
+        bad_env: "difficulty",
+        tmp_path / "missing.npz": "No such file",
+        tmp_path: "",
+    }
     for path, reason in cases.items():
         assert main([str(path)]) == 2, path
         captured = capsys.readouterr()
@@ -166,7 +218,9 @@ def test_refusal_exits_2_without_traceback_and_without_jax(tmp_path, policy_file
     """As a process: ``python -m l2r_jax.run``; a good run never imports JAX."""
     garbage = tmp_path / "garbage.npz"
     garbage.write_bytes(b"PK\x03\x04 broken zip")
-    bad = subprocess.run([sys.executable, "-m", "l2r_jax.run", str(garbage)], cwd=ROOT, capture_output=True, text=True)
+    bad = subprocess.run(
+        [sys.executable, "-m", "l2r_jax.run", str(garbage)], cwd=ROOT, capture_output=True, text=True
+    )
     assert bad.returncode == 2 and "Traceback" not in bad.stderr and bad.stderr.startswith("error: ")
     code = textwrap.dedent(f"""
         import runpy, sys
@@ -190,11 +244,17 @@ def test_frame_skip_repeats_each_action_and_first_velocities_are_zero(tmp_path):
     t = out["trajectory"]
     assert out["steps"] == 10 and t["actions"].shape == (10, 18) and t["policy_obs"].shape == (4, 57)
     for start in (0, 3, 6):
-        np.testing.assert_array_equal(t["actions"][start:start + 3], np.broadcast_to(t["actions"][start], (3, 18)))
+        np.testing.assert_array_equal(
+            t["actions"][start : start + 3], np.broadcast_to(t["actions"][start], (3, 18))
+        )
     assert not np.array_equal(t["actions"][0], t["actions"][3])
     np.testing.assert_array_equal(t["policy_obs"][0, 34:46], 0)  # prev = obs on the first step
-    np.testing.assert_allclose(t["policy_obs"][1, 34:36], (t["raw_obs"][3, 22:24] - t["raw_obs"][2, 22:24]) / 0.01,
-                               rtol=1e-5, atol=1e-5)  # head velocity over the last control step
+    np.testing.assert_allclose(
+        t["policy_obs"][1, 34:36],
+        (t["raw_obs"][3, 22:24] - t["raw_obs"][2, 22:24]) / 0.01,
+        rtol=1e-5,
+        atol=1e-5,
+    )  # head velocity over the last control step
     assert out["score"] == pytest.approx(t["rewards"].sum()) and t["raw_obs"].shape == (11, 41)
 
 
@@ -221,8 +281,14 @@ def test_video_and_plot_of_an_episode(tmp_path, policy_files):
     imageio = pytest.importorskip("imageio.v2")
     pytest.importorskip("imageio_ffmpeg")
     from PIL import Image, ImageSequence
-    r = subprocess.run([sys.executable, "-c", RENDER_SCRIPT, str(policy_files["transformed57"]), str(tmp_path)],
-                       cwd=ROOT, capture_output=True, text=True, timeout=300)
+
+    r = subprocess.run(
+        [sys.executable, "-c", RENDER_SCRIPT, str(policy_files["transformed57"]), str(tmp_path)],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
     assert r.returncode == 0, r.stderr
     if r.stdout.startswith("SKIP "):
         pytest.skip(f"no OpenGL backend renders here: {r.stdout[5:].strip()}")
@@ -272,7 +338,9 @@ def mjx_closed_loop():
 
         def body(s, _):
             raw = s.info["raw_obs"]
-            obs = jnp.where(use_raw, jnp.pad(raw, (0, s.obs.shape[0] - raw.shape[0])), s.obs)  # the policy's input
+            obs = jnp.where(
+                use_raw, jnp.pad(raw, (0, s.obs.shape[0] - raw.shape[0])), s.obs
+            )  # the policy's input
             action = jnp.where(use_raw, forward(raw_params, raw), forward(t57_params, s.obs))
             nxt = env.step(s, action)
             return nxt, (nxt.info["raw_obs"], obs, action, nxt.reward, nxt.done)
@@ -280,8 +348,11 @@ def mjx_closed_loop():
         return jax.lax.scan(body, state, None, length=AGENT_STEPS)[1]
 
     def params(policy):
-        return ([(jnp.asarray(w), jnp.asarray(b)) for w, b in policy.layers], jnp.asarray(policy.obs_mean),
-                jnp.asarray(policy.obs_std))
+        return (
+            [(jnp.asarray(w), jnp.asarray(b)) for w, b in policy.layers],
+            jnp.asarray(policy.obs_mean),
+            jnp.asarray(policy.obs_std),
+        )
 
     return run, params
 
@@ -301,22 +372,40 @@ def test_same_trajectory_as_the_mjx_env(policy_files, mjx_closed_loop, seed):
     velocity = np.zeros(41, bool)
     velocity[[3, 4, 5, *range(12, 18), 20, 21]] = True
     for layout, policy in policies.items():
-        raw_m, obs_m, act_m, rew_m, done_m = (np.asarray(a) for a in run(
-            obstacles, np.asarray(strength), params(policies["raw41"]), params(policies["transformed57"]),
-            layout == "raw41"))
+        raw_m, obs_m, act_m, rew_m, done_m = (
+            np.asarray(a)
+            for a in run(
+                obstacles,
+                np.asarray(strength),
+                params(policies["raw41"]),
+                params(policies["transformed57"]),
+                layout == "raw41",
+            )
+        )
         cpu = run_episode(policy, make_env(policy), seed, record=True)
         t = cpu["trajectory"]
         assert cpu["fell"] and cpu["steps"] > FRAME_SKIP * COMPARED, cpu
         raw_c = t["raw_obs"][FRAME_SKIP::FRAME_SKIP][:COMPARED]  # after each agent step
         raw_m = raw_m[:COMPARED]
-        np.testing.assert_allclose(t["policy_obs"][0], obs_m[0, :policy.obs_size], atol=1e-5, err_msg="at the reset")
+        np.testing.assert_allclose(
+            t["policy_obs"][0], obs_m[0, : policy.obs_size], atol=1e-5, err_msg="at the reset"
+        )
         np.testing.assert_allclose(raw_c[:, 1:3], raw_m[:, 1:3], atol=6e-4, err_msg=f"{layout}: pelvis x, y")
-        np.testing.assert_allclose(raw_c[:, ~velocity], raw_m[:, ~velocity], atol=1e-3, err_msg=f"{layout}: positions")
-        np.testing.assert_allclose(raw_c[:, velocity], raw_m[:, velocity], atol=5e-3, err_msg=f"{layout}: velocities")
-        np.testing.assert_allclose(t["actions"][::FRAME_SKIP][:COMPARED], act_m[:COMPARED], atol=2e-4,
-                                   err_msg=f"{layout}: actions")
-        np.testing.assert_allclose(t["policy_obs"][:COMPARED], obs_m[:COMPARED, :policy.obs_size], atol=5e-3,
-                                   err_msg=f"{layout}: policy observations")
+        np.testing.assert_allclose(
+            raw_c[:, ~velocity], raw_m[:, ~velocity], atol=1e-3, err_msg=f"{layout}: positions"
+        )
+        np.testing.assert_allclose(
+            raw_c[:, velocity], raw_m[:, velocity], atol=5e-3, err_msg=f"{layout}: velocities"
+        )
+        np.testing.assert_allclose(
+            t["actions"][::FRAME_SKIP][:COMPARED], act_m[:COMPARED], atol=2e-4, err_msg=f"{layout}: actions"
+        )
+        np.testing.assert_allclose(
+            t["policy_obs"][:COMPARED],
+            obs_m[:COMPARED, : policy.obs_size],
+            atol=5e-3,
+            err_msg=f"{layout}: policy observations",
+        )
         agent_rewards = np.add.reduceat(t["rewards"], np.arange(0, cpu["steps"], FRAME_SKIP))
         np.testing.assert_allclose(agent_rewards[:COMPARED], rew_m[:COMPARED], atol=5e-5)
         cpu_end = math.ceil(cpu["steps"] / FRAME_SKIP)  # agent steps until the fall

@@ -22,7 +22,13 @@ from l2r_jax.envs.transform import (
     mirror_observation,
     transformed_observation,
 )
-from l2r_jax.envs.wrappers import FrameSkip, SurvivalShaping, TransformedObservation, make_env, survival_shaped
+from l2r_jax.envs.wrappers import (
+    FrameSkip,
+    SurvivalShaping,
+    TransformedObservation,
+    make_env,
+    survival_shaped,
+)
 
 HALF = NUM_ENVS // 2
 MOVING = ("head", "torso", "toes_l", "toes_r", "talus_l", "talus_r")  # bodies with a velocity entry
@@ -60,13 +66,31 @@ def test_layouts_have_41_and_57_named_entries():
     assert blocks[0].start == 0 and blocks[-1].stop == 57
     assert all(a.stop == b.start for a, b in zip(blocks, blocks[1:]))
     names = lambda block: TRANSFORMED57_NAMES[TRANSFORMED57_SLICES[block]]
-    assert names("pelvis") == ("pelvis_tilt", "pelvis_ty", "pelvis_tilt_speed", "pelvis_tx_speed", "pelvis_ty_speed")
+    assert names("pelvis") == (
+        "pelvis_tilt",
+        "pelvis_ty",
+        "pelvis_tilt_speed",
+        "pelvis_tx_speed",
+        "pelvis_ty_speed",
+    )
     assert names("joint_angles") == LEG_JOINTS
     assert names("joint_speeds") == tuple(f"{j}_speed" for j in LEG_JOINTS)
     assert names("com") == ("com_x_rel", "com_y", "com_vx", "com_vy")
     assert names("body_positions") == (
-        "head_x_rel", "head_y", "pelvis_y", "torso_x_rel", "torso_y", "toes_l_x_rel", "toes_l_y", "toes_r_x_rel",
-        "toes_r_y", "talus_l_x_rel", "talus_l_y", "talus_r_x_rel", "talus_r_y")
+        "head_x_rel",
+        "head_y",
+        "pelvis_y",
+        "torso_x_rel",
+        "torso_y",
+        "toes_l_x_rel",
+        "toes_l_y",
+        "toes_r_x_rel",
+        "toes_r_y",
+        "talus_l_x_rel",
+        "talus_l_y",
+        "talus_r_x_rel",
+        "talus_r_y",
+    )
     assert names("body_velocities") == tuple(f"{b}_v{c}" for b in MOVING for c in "xy")
     assert names("strengths") == ("strength_l", "strength_r")
     assert names("obstacles") == tuple(f"obstacle{i}_{c}" for i in range(3) for c in ("x_rel", "y", "radius"))
@@ -88,7 +112,9 @@ def test_transformed_entries_are_the_raw_ones_with_x_relative_to_the_pelvis(walk
     s = walk[-1]
     t, raw = np.asarray(s.obs), np.asarray(s.info["raw_obs"])
     lay = transformed.env.layout
-    np.testing.assert_array_equal(raw[:, 22:36], s.pipeline_state.xpos[:, lay.observed_bodies, :2].reshape(-1, 14))
+    np.testing.assert_array_equal(
+        raw[:, 22:36], s.pipeline_state.xpos[:, lay.observed_bodies, :2].reshape(-1, 14)
+    )
     assert (raw[:, 1] != 0).all()  # the pelvis moved
     np.testing.assert_array_equal(t[:, 0], raw[:, 0])
     np.testing.assert_array_equal(t[:, 1], raw[:, 2])
@@ -97,9 +123,13 @@ def test_transformed_entries_are_the_raw_ones_with_x_relative_to_the_pelvis(walk
     np.testing.assert_array_equal(t[:, 18:21], raw[:, 19:22])
     bodies = raw[:, 22:36].copy()
     bodies[:, 0::2] -= raw[:, 1:2]  # x relative to the pelvis
-    np.testing.assert_allclose(t[:, 21:34], np.delete(bodies, 2, axis=1), atol=1e-6)  # without the pelvis's own x
+    np.testing.assert_allclose(
+        t[:, 21:34], np.delete(bodies, 2, axis=1), atol=1e-6
+    )  # without the pelvis's own x
     np.testing.assert_array_equal(t[:, 46:48], raw[:, 36:38])
-    np.testing.assert_array_equal(t[:, 48:57], np.tile(NO_OBSTACLES, (NUM_ENVS, 1)))  # no slots on the flat course
+    np.testing.assert_array_equal(
+        t[:, 48:57], np.tile(NO_OBSTACLES, (NUM_ENVS, 1))
+    )  # no slots on the flat course
     assert (t.shape, t.dtype) == ((NUM_ENVS, 57), np.float32)
 
 
@@ -146,16 +176,23 @@ def test_three_obstacles_ahead_match_a_brute_force_on_round2_courses(round2, rou
     px = lay.qpos[1]
     for i in range(NUM_ENVS):
         d = jax.tree.map(lambda x: x[i], s.pipeline_state)
-        obstacles, strength, com = s.info["course"].obstacles[i], s.info["course"].strength[i], s.info["raw_obs"][i, 18:22]
+        obstacles, strength, com = (
+            s.info["course"].obstacles[i],
+            s.info["course"].strength[i],
+            s.info["raw_obs"][i, 18:22],
+        )
         for shift in (0.0, 2.0, 4.5, 12.0, 25.0, 33.0, 40.0, 80.0):
             qpos, xpos = d.qpos.copy(), d.xpos.copy()
             qpos[px] += shift
             xpos[:, 0] += shift
             for active in (s.info["course"].active[i], rng.random(10) < 0.6):
-                raw = observation(np, qpos, d.qvel, xpos, com[:2] + [shift, 0], com[2:], obstacles, active, strength,
-                                  lay)
+                raw = observation(
+                    np, qpos, d.qvel, xpos, com[:2] + [shift, 0], com[2:], obstacles, active, strength, lay
+                )
                 t = transformed_observation(np, raw, raw, obstacles, active)
-                np.testing.assert_allclose(t[48:57], brute_force_ahead(obstacles, active, qpos[px]), atol=1e-5)
+                np.testing.assert_allclose(
+                    t[48:57], brute_force_ahead(obstacles, active, qpos[px]), atol=1e-5
+                )
                 np.testing.assert_array_equal(t[48:51], raw[38:41])  # the first equals the raw observation's
                 counts.add(int(np.sum(active & (obstacles[:, 0] + obstacles[:, 2] >= qpos[px]))))
     assert {0, 1, 2, 3} <= counts  # padded with 3, 2, 1 and no NO_OBSTACLE rows
@@ -169,7 +206,9 @@ def test_wrapped_round2_reset_reports_the_first_three_obstacles(round2_start):
 
 def test_courses_without_obstacle_slots_pad_with_no_obstacle(walk):
     raw = np.asarray(walk[-1].info["raw_obs"])
-    t = transformed_observation(np, raw, raw, np.zeros((NUM_ENVS, 0, 3), np.float32), np.zeros((NUM_ENVS, 0), bool))
+    t = transformed_observation(
+        np, raw, raw, np.zeros((NUM_ENVS, 0, 3), np.float32), np.zeros((NUM_ENVS, 0), bool)
+    )
     np.testing.assert_array_equal(t[:, 48:57], np.tile(NO_OBSTACLES, (NUM_ENVS, 1)))
     one = transformed_observation(np, raw[0], raw[0], np.zeros((0, 3), np.float32), np.zeros(0, bool))
     np.testing.assert_array_equal(one, t[0])  # one env, no batch dimension
@@ -185,10 +224,22 @@ def swap(n, pairs):
     return perm
 
 
-RAW41_SWAPS = [(range(6, 9), range(9, 12)), (range(12, 15), range(15, 18)), ((28, 29), (30, 31)),
-               ((32, 33), (34, 35)), ((36,), (37,))]  # joints, speeds, toes, talus, strengths
-T57_SWAPS = [(range(5, 8), range(8, 11)), (range(11, 14), range(14, 17)), ((26, 27), (28, 29)),
-             ((30, 31), (32, 33)), ((38, 39), (40, 41)), ((42, 43), (44, 45)), ((46,), (47,))]
+RAW41_SWAPS = [
+    (range(6, 9), range(9, 12)),
+    (range(12, 15), range(15, 18)),
+    ((28, 29), (30, 31)),
+    ((32, 33), (34, 35)),
+    ((36,), (37,)),
+]  # joints, speeds, toes, talus, strengths
+T57_SWAPS = [
+    (range(5, 8), range(8, 11)),
+    (range(11, 14), range(14, 17)),
+    ((26, 27), (28, 29)),
+    ((30, 31), (32, 33)),
+    ((38, 39), (40, 41)),
+    ((42, 43), (44, 45)),
+    ((46,), (47,)),
+]
 
 
 @pytest.mark.parametrize("layout, swaps", [("raw41", RAW41_SWAPS), ("transformed57", T57_SWAPS)])
@@ -210,7 +261,9 @@ def test_mirror_action_swaps_the_right_and_left_muscles():
     np.testing.assert_array_equal(MIRROR_ACTION, np.r_[9:18, 0:9])
     a = np.random.default_rng(1).random((3, 18))
     np.testing.assert_array_equal(mirror_action(np, a)[:, :9], a[:, 9:])
-    np.testing.assert_array_equal(mirror_action(jnp, mirror_action(jnp, jnp.asarray(a))), a.astype(np.float32))
+    np.testing.assert_array_equal(
+        mirror_action(jnp, mirror_action(jnp, jnp.asarray(a))), a.astype(np.float32)
+    )
 
 
 def test_mirror_observation_names_the_valid_layouts():
@@ -222,10 +275,13 @@ def test_transforming_commutes_with_mirroring(walk):
     for prev, s in zip(walk[:-1], walk[1:]):
         raw, before = np.asarray(s.info["raw_obs"]), np.asarray(prev.info["raw_obs"])
         empty = np.zeros((0, 3), np.float32), np.zeros(0, bool)
-        mirrored = transformed_observation(np, mirror_observation(np, raw, "raw41"),
-                                           mirror_observation(np, before, "raw41"), *empty)
-        np.testing.assert_array_equal(mirrored, mirror_observation(np, transformed_observation(np, raw, before, *empty),
-                                                                   "transformed57"))
+        mirrored = transformed_observation(
+            np, mirror_observation(np, raw, "raw41"), mirror_observation(np, before, "raw41"), *empty
+        )
+        np.testing.assert_array_equal(
+            mirrored,
+            mirror_observation(np, transformed_observation(np, raw, before, *empty), "transformed57"),
+        )
 
 
 def test_the_default_pose_is_its_own_mirror_image(walk, round2_start):
@@ -247,7 +303,9 @@ def c_observation(m, lay, qpos, qvel):
     b = lay.human_bodies
     com = d.subtree_com[lay.human_root]
     com_vel = mdl.com_velocity(np, d.cvel[b], d.xipos[b], com, m.body_mass[b])
-    return observation(np, d.qpos, d.qvel, d.xpos, com, com_vel, np.zeros((0, 3)), np.zeros(0, bool), np.ones(2), lay)
+    return observation(
+        np, d.qpos, d.qvel, d.xpos, com, com_vel, np.zeros((0, 3)), np.zeros(0, bool), np.ones(2), lay
+    )
 
 
 def test_a_mirrored_pose_is_observed_as_the_mirrored_observation(walk, transformed):
@@ -262,8 +320,11 @@ def test_a_mirrored_pose_is_observed_as_the_mirrored_observation(walk, transform
     d = walk[-1].pipeline_state
     for i in range(NUM_ENVS):
         qpos, qvel = np.asarray(d.qpos[i], float), np.asarray(d.qvel[i], float)
-        np.testing.assert_allclose(mirror_observation(np, c_observation(m, lay, qpos, qvel), "raw41"),
-                                   c_observation(m, lay, qpos[qpos_perm], qvel[qvel_perm]), atol=1e-9)
+        np.testing.assert_allclose(
+            mirror_observation(np, c_observation(m, lay, qpos, qvel), "raw41"),
+            c_observation(m, lay, qpos[qpos_perm], qvel[qvel_perm]),
+            atol=1e-9,
+        )
 
 
 def test_mirrored_excitations_from_the_symmetric_default_pose_give_the_mirrored_motion(walk):
@@ -283,7 +344,10 @@ def test_the_model_is_mirror_symmetric_but_for_the_ankle_ranges_and_the_2017_str
     np.testing.assert_array_equal(m.body_mass[r], m.body_mass[left])
     np.testing.assert_array_equal(m.body_pos[r], m.body_pos[left] * flip)
     np.testing.assert_array_equal(m.body_ipos[r], m.body_ipos[left] * flip)
-    feet_r, feet_l = ids(mujoco.mjtObj.mjOBJ_GEOM, ["r_heel", "r_toe"]), ids(mujoco.mjtObj.mjOBJ_GEOM, ["l_heel", "l_toe"])
+    feet_r, feet_l = (
+        ids(mujoco.mjtObj.mjOBJ_GEOM, ["r_heel", "r_toe"]),
+        ids(mujoco.mjtObj.mjOBJ_GEOM, ["l_heel", "l_toe"]),
+    )
     np.testing.assert_array_equal(m.geom_pos[feet_r], m.geom_pos[feet_l] * flip)
     np.testing.assert_array_equal(m.geom_size[feet_r], m.geom_size[feet_l])
     for field in ("actuator_gainprm", "actuator_biasprm", "actuator_dynprm", "actuator_lengthrange"):
@@ -298,7 +362,10 @@ def test_the_model_is_mirror_symmetric_but_for_the_ankle_ranges_and_the_2017_str
     strength = np.array([0.7, 0.9])  # (left, right)
     for quirks, symmetric in ((False, True), (True, False)):
         scale = strength_scale(np, 18, strength, quirks)
-        assert np.array_equal(mirror_action(np, scale), strength_scale(np, 18, strength[::-1], quirks)) == symmetric
+        assert (
+            np.array_equal(mirror_action(np, scale), strength_scale(np, 18, strength[::-1], quirks))
+            == symmetric
+        )
 
 
 # -- FrameSkip and make_env -----------------------------------------------------------------
@@ -309,15 +376,27 @@ class Counter(Env):
 
     def reset(self, rng):
         z = jnp.zeros(())
-        return State(None, jnp.zeros(1), z, z, {"reward/a": z, "last": z},
-                     {"steps": jnp.zeros((), jnp.int32), "terminal_obs": jnp.zeros(1)})
+        return State(
+            None,
+            jnp.zeros(1),
+            z,
+            z,
+            {"reward/a": z, "last": z},
+            {"steps": jnp.zeros((), jnp.int32), "terminal_obs": jnp.zeros(1)},
+        )
 
     def step(self, state, action):
         n = state.info["steps"] + 1
         done, obs = n >= 2, n[None].astype(jnp.float32)
         r = n * action.sum()
-        return State(None, jnp.where(done, 0.0, obs), r, done.astype(jnp.float32), {"reward/a": r, "last": obs[0]},
-                     {"steps": jnp.where(done, 0, n), "terminal_obs": obs})
+        return State(
+            None,
+            jnp.where(done, 0.0, obs),
+            r,
+            done.astype(jnp.float32),
+            {"reward/a": r, "last": obs[0]},
+            {"steps": jnp.where(done, 0, n), "terminal_obs": obs},
+        )
 
     observation_size, action_size, backend = 1, 2, "stub"
 
@@ -333,7 +412,12 @@ def test_frame_skip_1_is_the_wrapped_env():
 
 def test_frame_skip_sums_rewards_and_freezes_once_the_episode_ended():
     s = jax.jit(FrameSkip(Counter(), 3).step)(Counter().reset(None), jnp.array([0.5, 1.0]))
-    assert (float(s.reward), float(s.done), float(s.metrics["reward/a"]), float(s.metrics["last"])) == (4.5, 1, 4.5, 2)
+    assert (float(s.reward), float(s.done), float(s.metrics["reward/a"]), float(s.metrics["last"])) == (
+        4.5,
+        1,
+        4.5,
+        2,
+    )
     assert (float(s.obs[0]), float(s.info["terminal_obs"][0]), int(s.info["steps"])) == (0, 2, 0)
 
 
@@ -347,12 +431,20 @@ def test_frame_skip_3_equals_three_steps_of_the_same_action(walk, transformed):
     for _ in range(3):
         plain.append(jax.tree.map(np.asarray, transformed.step(plain[-1], action)))
     pick = lambda f: np.concatenate([f(plain[3])[:HALF], f(plain[2])[HALF:]])
-    summed = lambda f: np.concatenate([sum(f(p) for p in plain[1:])[:HALF], sum(f(p) for p in plain[1:3])[HALF:]])
+    summed = lambda f: np.concatenate(
+        [sum(f(p) for p in plain[1:])[:HALF], sum(f(p) for p in plain[1:3])[HALF:]]
+    )
     np.testing.assert_array_equal(out.done, [0] * HALF + [1] * HALF)
     np.testing.assert_allclose(out.reward, summed(lambda p: p.reward), atol=1e-6)
-    np.testing.assert_allclose(out.metrics["reward/progress"], summed(lambda p: p.metrics["reward/progress"]), atol=1e-6)
+    np.testing.assert_allclose(
+        out.metrics["reward/progress"], summed(lambda p: p.metrics["reward/progress"]), atol=1e-6
+    )
     np.testing.assert_allclose(out.metrics["pelvis_x"], pick(lambda p: p.metrics["pelvis_x"]), atol=1e-6)
-    for key in ("terminal_obs", "raw_obs", "steps"):  # two XLA programs, float32: velocities differ by up to 8e-5 rad/s
+    for key in (
+        "terminal_obs",
+        "raw_obs",
+        "steps",
+    ):  # two XLA programs, float32: velocities differ by up to 8e-5 rad/s
         np.testing.assert_allclose(out.info[key], pick(lambda p: p.info[key]), atol=2e-4, err_msg=key)
     np.testing.assert_allclose(out.obs, pick(lambda p: p.obs), atol=2e-4)
     np.testing.assert_allclose(out.pipeline_state.qpos, pick(lambda p: p.pipeline_state.qpos), atol=1e-6)
@@ -380,10 +472,14 @@ class Scripted(Env):
     observation_size, action_size, backend = 1, 2, "stub"
 
 
-@pytest.mark.parametrize("done, truncation, shaping", [(0, 0, 0.01), (1, 1, 0.01), (1, 0, -0.5)],
-                         ids=["going_on", "step_limit", "fall"])
-def test_survival_shaping_pays_every_step_but_a_fall_charges_the_fall_and_leaves_progress_alone(done, truncation,
-                                                                                                shaping):
+@pytest.mark.parametrize(
+    "done, truncation, shaping",
+    [(0, 0, 0.01), (1, 1, 0.01), (1, 0, -0.5)],
+    ids=["going_on", "step_limit", "fall"],
+)
+def test_survival_shaping_pays_every_step_but_a_fall_charges_the_fall_and_leaves_progress_alone(
+    done, truncation, shaping
+):
     env = SurvivalShaping(Scripted(), alive_bonus=0.01, fall_penalty=0.5)
     assert float(env.reset(None).metrics["reward/shaping"]) == 0
     s = jax.jit(env.step)(env.reset(None), jnp.array([done, truncation], jnp.float32))
@@ -395,7 +491,9 @@ def test_survival_shaping_pays_every_step_but_a_fall_charges_the_fall_and_leaves
 def test_survival_shaping_wraps_frame_skip_paying_per_env_step():
     env = SurvivalShaping(FrameSkip(Scripted(), 3), alive_bonus=0.01)
     s = jax.jit(env.step)(env.reset(None), jnp.zeros(2))
-    assert float(s.metrics["reward/shaping"]) == pytest.approx(0.01) and float(s.reward) == pytest.approx(0.76)
+    assert float(s.metrics["reward/shaping"]) == pytest.approx(0.01) and float(s.reward) == pytest.approx(
+        0.76
+    )
 
 
 def test_survival_shaped_wraps_only_when_a_bonus_or_penalty_is_set():

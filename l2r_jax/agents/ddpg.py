@@ -52,13 +52,16 @@ class DDPGConfig(OffPolicyConfig):
                 raise ValueError(f"algo.{name} must be > 0, got {getattr(self, name)}")
         for name in ("actor_hidden", "critic_hidden"):
             if not getattr(self, name) or min(getattr(self, name)) < 1:
-                raise ValueError(f"algo.{name} must be a non-empty list of positive sizes, got {getattr(self, name)}")
+                raise ValueError(
+                    f"algo.{name} must be a non-empty list of positive sizes, got {getattr(self, name)}"
+                )
 
 
 PRESETS = {
     "ddpg_report": DDPGConfig(),
-    "ddpg": DDPGConfig(actor_hidden=(256, 256), critic_hidden=(256, 256), actor_lr=3e-4, critic_lr=3e-4,
-                       **THOUSANDS_OF_ENVS),
+    "ddpg": DDPGConfig(
+        actor_hidden=(256, 256), critic_hidden=(256, 256), actor_lr=3e-4, critic_lr=3e-4, **THOUSANDS_OF_ENVS
+    ),
 }
 
 
@@ -87,11 +90,14 @@ class DDPG:
         obs, action = jnp.zeros((1, self.obs_size)), jnp.zeros((1, self.action_size))
         actor = self.actor.init(key_actor, obs)
         if self.cfg.twin_critics:
-            critic = jax.vmap(self.critic.init, in_axes=(0, None, None))(jax.random.split(key_critic), obs, action)
+            critic = jax.vmap(self.critic.init, in_axes=(0, None, None))(
+                jax.random.split(key_critic), obs, action
+            )
         else:
             critic = self.critic.init(key_critic, obs, action)
-        return DDPGState(actor, critic, actor, critic, self.actor_optimizer.init(actor),
-                         self.critic_optimizer.init(critic))
+        return DDPGState(
+            actor, critic, actor, critic, self.actor_optimizer.init(actor), self.critic_optimizer.init(critic)
+        )
 
     def policy(self, params: dict, obs: jax.Array) -> jax.Array:
         return self.actor.apply(params, obs)
@@ -118,13 +124,21 @@ class DDPG:
 
     def update(self, state: DDPGState, batch: Transition, key: jax.Array):
         del key  # DDPG's update is deterministic
-        (critic_loss, q), grads = jax.value_and_grad(self.critic_loss, has_aux=True)(state.critic, state, batch)
+        (critic_loss, q), grads = jax.value_and_grad(self.critic_loss, has_aux=True)(
+            state.critic, state, batch
+        )
         updates, critic_opt = self.critic_optimizer.update(grads, state.critic_opt)
         critic = optax.apply_updates(state.critic, updates)
         actor_loss, grads = jax.value_and_grad(self.actor_loss)(state.actor, critic, batch.obs)
         updates, actor_opt = self.actor_optimizer.update(grads, state.actor_opt)
         actor = optax.apply_updates(state.actor, updates)
         polyak = lambda target, online: optax.incremental_update(online, target, self.cfg.tau)
-        new = DDPGState(actor, critic, polyak(state.target_actor, actor), polyak(state.target_critic, critic),
-                        actor_opt, critic_opt)
+        new = DDPGState(
+            actor,
+            critic,
+            polyak(state.target_actor, actor),
+            polyak(state.target_critic, critic),
+            actor_opt,
+            critic_opt,
+        )
         return new, {"train/critic_loss": critic_loss, "train/actor_loss": actor_loss, "train/q": jnp.mean(q)}

@@ -53,13 +53,16 @@ class NAFConfig(OffPolicyConfig):
             raise ValueError(f"algo.lr must be > 0, got {self.lr}")
         for name in ("value_hidden", "action_hidden", "l_hidden"):
             if not getattr(self, name) or min(getattr(self, name)) < 1:
-                raise ValueError(f"algo.{name} must be a non-empty list of positive sizes, got {getattr(self, name)}")
+                raise ValueError(
+                    f"algo.{name} must be a non-empty list of positive sizes, got {getattr(self, name)}"
+                )
 
 
 PRESETS = {
     "naf_report": NAFConfig(),
-    "naf": NAFConfig(value_hidden=(256, 256), action_hidden=(256, 256), l_hidden=(256, 256), lr=3e-4,
-                     **THOUSANDS_OF_ENVS),
+    "naf": NAFConfig(
+        value_hidden=(256, 256), action_hidden=(256, 256), l_hidden=(256, 256), lr=3e-4, **THOUSANDS_OF_ENVS
+    ),
 }
 
 
@@ -105,7 +108,11 @@ class NAF:
     def init(self, key: jax.Array) -> NAFState:
         key_v, key_mu, key_l = jax.random.split(key, 3)
         obs = jnp.zeros((1, self.obs_size))
-        params = {"value": self.value.init(key_v, obs), "mu": self.mu.init(key_mu, obs), "l": self.l.init(key_l, obs)}
+        params = {
+            "value": self.value.init(key_v, obs),
+            "mu": self.mu.init(key_mu, obs),
+            "l": self.l.init(key_l, obs),
+        }
         return NAFState(params, params["value"], self.optimizer.init(params))
 
     def policy(self, params: dict, obs: jax.Array) -> jax.Array:
@@ -120,7 +127,11 @@ class NAF:
     def heads(self, params: dict, obs: jax.Array):
         """(V [b], mu [b, n], L [b, n, n]) of observations [b, obs_size]."""
         entries = self.l.apply(params["l"], obs)
-        return self.v(params["value"], obs), self.mu.apply(params["mu"], obs), lower_triangular(entries, self.action_size)
+        return (
+            self.v(params["value"], obs),
+            self.mu.apply(params["mu"], obs),
+            lower_triangular(entries, self.action_size),
+        )
 
     def q(self, params: dict, obs: jax.Array, action: jax.Array):
         """(Q [b], V [b]): Q(x, u) = V(x) - 1/2 |L(x)^T (u - mu(x))|^2."""
@@ -129,7 +140,9 @@ class NAF:
         return v - 0.5 * jnp.sum(z * z, -1), v
 
     def loss(self, params: dict, state: NAFState, batch: Transition):
-        target = jax.lax.stop_gradient(batch.reward + batch.discount * self.v(state.target_value, batch.next_obs))
+        target = jax.lax.stop_gradient(
+            batch.reward + batch.discount * self.v(state.target_value, batch.next_obs)
+        )
         q, v = self.q(params, batch.obs, batch.action)
         return jnp.mean((q - target) ** 2), (q, v)
 
@@ -140,4 +153,7 @@ class NAF:
         params = optax.apply_updates(state.params, updates)
         target_value = optax.incremental_update(params["value"], state.target_value, self.cfg.tau)
         return NAFState(params, target_value, opt), {
-            "train/critic_loss": loss, "train/q": jnp.mean(q), "train/v": jnp.mean(v)}
+            "train/critic_loss": loss,
+            "train/q": jnp.mean(q),
+            "train/v": jnp.mean(v),
+        }

@@ -48,5 +48,7 @@ class Critic(nn.Module):
 
     @nn.compact
     def __call__(self, obs, action):
-        q = MLP(self.hidden, 1, layer_norm=self.layer_norm, name="mlp")(jnp.concatenate([obs, action], axis=-1))
+        q = MLP(self.hidden, 1, layer_norm=self.layer_norm, name="mlp")(
+            jnp.concatenate([obs, action], axis=-1)
+        )
         return q[..., 0]

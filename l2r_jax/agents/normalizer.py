@@ -32,7 +32,7 @@ def update(norm: Normalizer, obs: jax.Array) -> Normalizer:
     total = norm.count + n
     delta = mean_b - norm.mean
     mean = norm.mean + delta * n / total
-    m2 = norm.m2 + m2_b + delta ** 2 * norm.count * n / total
+    m2 = norm.m2 + m2_b + delta**2 * norm.count * n / total
     return Normalizer(total, mean, m2)
 
 

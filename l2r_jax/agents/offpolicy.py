@@ -99,27 +99,47 @@ class OffPolicyState:
 
 # The settings the ``ddpg`` and ``naf`` presets share, tuned for thousands of envs (docs/training.md);
 # tau and layer_norm are each algorithm's own fields of the same meaning.
-THOUSANDS_OF_ENVS = dict(gamma=0.99, replay_size=1_000_000, batch_size=1024, updates_per_step=16, learning_starts=10_000,
-                         tau=5e-3, reward_scale=10.0, normalize_obs=True, layer_norm=True, mirror=True)
+THOUSANDS_OF_ENVS = dict(
+    gamma=0.99,
+    replay_size=1_000_000,
+    batch_size=1024,
+    updates_per_step=16,
+    learning_starts=10_000,
+    tau=5e-3,
+    reward_scale=10.0,
+    normalize_obs=True,
+    layer_norm=True,
+    mirror=True,
+)
 
 
 def _mirror(batch: replay.Transition, obs_layout: str) -> replay.Transition:
-    return batch.replace(obs=mirror_observation(jnp, batch.obs, obs_layout),
-                         action=mirror_action(jnp, batch.action),
-                         next_obs=mirror_observation(jnp, batch.next_obs, obs_layout))
+    return batch.replace(
+        obs=mirror_observation(jnp, batch.obs, obs_layout),
+        action=mirror_action(jnp, batch.action),
+        next_obs=mirror_observation(jnp, batch.next_obs, obs_layout),
+    )
 
 
 def _perturb(params, key, std):
     """Gaussian noise of ``std`` on every Dense kernel and bias (layer norms untouched)."""
     leaves, tree = jax.tree_util.tree_flatten_with_path(params)
     keys = jax.random.split(key, len(leaves))
-    out = [x if any("norm" in str(p) for p in path) else x + std * jax.random.normal(k, x.shape, x.dtype)
-           for (path, x), k in zip(leaves, keys)]
+    out = [
+        x if any("norm" in str(p) for p in path) else x + std * jax.random.normal(k, x.shape, x.dtype)
+        for (path, x), k in zip(leaves, keys)
+    ]
     return jax.tree_util.tree_unflatten(tree, out)
 
 
-def init(cfg: OffPolicyConfig, env: Env, agent: Agent, num_envs: int, key: jax.Array,
-         device_index: jax.Array | None = None) -> OffPolicyState:
+def init(
+    cfg: OffPolicyConfig,
+    env: Env,
+    agent: Agent,
+    num_envs: int,
+    key: jax.Array,
+    device_index: jax.Array | None = None,
+) -> OffPolicyState:
     """The state of a new run. ``device_index`` (data parallelism): the same networks from
     ``key``, but that device's own envs, noise and keys."""
     key, key_agent, key_env = jax.random.split(key, 3)
@@ -129,19 +149,31 @@ def init(cfg: OffPolicyConfig, env: Env, agent: Agent, num_envs: int, key: jax.A
     agent_state = agent.init(key_agent)
     obs_size, action_size = env.observation_size, env.action_size
     example = replay.Transition(
-        obs=jnp.zeros((1, obs_size)), action=jnp.zeros((1, action_size)), reward=jnp.zeros(1),
-        discount=jnp.zeros(1), next_obs=jnp.zeros((1, obs_size)))
+        obs=jnp.zeros((1, obs_size)),
+        action=jnp.zeros((1, action_size)),
+        reward=jnp.zeros(1),
+        discount=jnp.zeros(1),
+        next_obs=jnp.zeros((1, obs_size)),
+    )
     state = OffPolicyState(
-        agent=agent_state, buffer=replay.init(cfg.replay_size, example), normalizer=norm_lib.init(obs_size),
-        env_state=env_state, ou=jnp.full((num_envs, action_size), cfg.ou_mu, jnp.float32),
-        behaviour_params=agent.policy_params(agent_state), param_noise_std=jnp.asarray(cfg.param_noise_std, jnp.float32),
-        episode_distance=jnp.zeros(num_envs), episode_steps=jnp.zeros(num_envs, jnp.int32),
-        key=key, env_steps=jnp.zeros((), jnp.int32))
+        agent=agent_state,
+        buffer=replay.init(cfg.replay_size, example),
+        normalizer=norm_lib.init(obs_size),
+        env_state=env_state,
+        ou=jnp.full((num_envs, action_size), cfg.ou_mu, jnp.float32),
+        behaviour_params=agent.policy_params(agent_state),
+        param_noise_std=jnp.asarray(cfg.param_noise_std, jnp.float32),
+        episode_distance=jnp.zeros(num_envs),
+        episode_steps=jnp.zeros(num_envs, jnp.int32),
+        key=key,
+        env_steps=jnp.zeros((), jnp.int32),
+    )
     return jax.tree.map(jnp.copy, state)  # distinct buffers (targets start as the online nets): donatable
 
 
-def init_stacked(cfg: OffPolicyConfig, env: Env, agent: Agent, num_envs: int, key: jax.Array,
-                 mesh) -> OffPolicyState:
+def init_stacked(
+    cfg: OffPolicyConfig, env: Env, agent: Agent, num_envs: int, key: jax.Array, mesh
+) -> OffPolicyState:
     """``init`` for each device of ``mesh``, stacked on a leading axis and sharded over it;
     ``cfg`` and ``num_envs`` are the whole run's (each device gets 1 / n of them)."""
     n = mesh.size
@@ -149,7 +181,9 @@ def init_stacked(cfg: OffPolicyConfig, env: Env, agent: Agent, num_envs: int, ke
         raise ValueError(f"num_envs={num_envs} must be a multiple of the {n} devices")
     local = parallel.per_device(cfg, n)
     make = jax.vmap(lambda i: init(local, env, agent, num_envs // n, key, device_index=i))
-    return jax.jit(make, out_shardings=parallel.stacked_sharding(mesh))(np.arange(n))  # host data: any process
+    return jax.jit(make, out_shardings=parallel.stacked_sharding(mesh))(
+        np.arange(n)
+    )  # host data: any process
 
 
 def normalized(cfg: OffPolicyConfig, normalizer: norm_lib.Normalizer, obs: jax.Array) -> jax.Array:
@@ -164,9 +198,17 @@ def policy_network(cfg: OffPolicyConfig, agent: Agent, agent_state, normalizer: 
     from l2r_jax.policy import flax_mlp_layers
 
     layers, norms = flax_mlp_layers(jax.device_get(agent.policy_params(agent_state)))
-    mean, std = (np.asarray(normalizer.mean), np.asarray(normalizer.std)) if cfg.normalize_obs else (None, None)
-    return {"layers": layers, "layer_norms": norms, "activation": "relu", "output": "sigmoid", "obs_mean": mean,
-            "obs_std": std}
+    mean, std = (
+        (np.asarray(normalizer.mean), np.asarray(normalizer.std)) if cfg.normalize_obs else (None, None)
+    )
+    return {
+        "layers": layers,
+        "layer_norms": norms,
+        "activation": "relu",
+        "output": "sigmoid",
+        "obs_mean": mean,
+        "obs_std": std,
+    }
 
 
 def ou_sigma(cfg: OffPolicyConfig, num_envs: int) -> jax.Array:
@@ -176,8 +218,13 @@ def ou_sigma(cfg: OffPolicyConfig, num_envs: int) -> jax.Array:
     return cfg.ou_sigma * jnp.linspace(0.0, 1.0, num_envs)[:, None]
 
 
-def make_step(cfg: OffPolicyConfig, env: Env, agent: Agent, obs_layout: str,
-              across: parallel.Collectives = parallel.Collectives()):
+def make_step(
+    cfg: OffPolicyConfig,
+    env: Env,
+    agent: Agent,
+    obs_layout: str,
+    across: parallel.Collectives = parallel.Collectives(),
+):
     """The pure training step: (state, None) -> (state, per-step metrics). With ``across``
     (inside ``shard_map``), one device's share: ``cfg`` is ``parallel.per_device``'s."""
     step_env = jax.vmap(env.step)
@@ -189,9 +236,12 @@ def make_step(cfg: OffPolicyConfig, env: Env, agent: Agent, obs_layout: str,
             batch = replay.sample(buffer, key_sample, cfg.batch_size)
             if cfg.mirror:
                 batch = jax.tree.map(lambda a, b: jnp.concatenate([a, b]), batch, _mirror(batch, obs_layout))
-            batch = batch.replace(obs=normalized(cfg, normalizer, batch.obs),
-                                  next_obs=normalized(cfg, normalizer, batch.next_obs))
+            batch = batch.replace(
+                obs=normalized(cfg, normalizer, batch.obs),
+                next_obs=normalized(cfg, normalizer, batch.next_obs),
+            )
             return agent.update(agent_state, batch, key_update)
+
         return jax.lax.scan(one, agent_state, jax.random.split(key, cfg.updates_per_step))
 
     def step(state: OffPolicyState, _):
@@ -204,12 +254,20 @@ def make_step(cfg: OffPolicyConfig, env: Env, agent: Agent, obs_layout: str,
         # Parameter-space noise: re-perturb every interval, adapting the std to the target distance.
         behaviour, noise_std = state.behaviour_params, state.param_noise_std
         if cfg.param_noise_std > 0:
-            distance = jnp.sqrt(across.mean(jnp.mean((agent.policy(params, obs_n) - agent.policy(behaviour, obs_n)) ** 2)))
-            resample = state.env_steps // (env_state.obs.shape[0] * across.num_devices) % cfg.param_noise_interval == 0
+            distance = jnp.sqrt(
+                across.mean(jnp.mean((agent.policy(params, obs_n) - agent.policy(behaviour, obs_n)) ** 2))
+            )
+            resample = (
+                state.env_steps // (env_state.obs.shape[0] * across.num_devices) % cfg.param_noise_interval
+                == 0
+            )
             adapted = jnp.where(distance > cfg.param_noise_target, noise_std / 1.01, noise_std * 1.01)
             noise_std = jnp.where(resample, adapted, noise_std)
-            behaviour = jax.tree.map(lambda new, old: jnp.where(resample, new, old),
-                                     _perturb(params, key_perturb, noise_std), behaviour)
+            behaviour = jax.tree.map(
+                lambda new, old: jnp.where(resample, new, old),
+                _perturb(params, key_perturb, noise_std),
+                behaviour,
+            )
         else:
             behaviour = params
         kick = ou_sigma(cfg, obs.shape[0]) * jax.random.normal(key_ou, state.ou.shape)
@@ -219,10 +277,16 @@ def make_step(cfg: OffPolicyConfig, env: Env, agent: Agent, obs_layout: str,
         nxt = step_env(env_state, action)
         done, truncation = nxt.done, nxt.info["truncation"]
         transition = replay.Transition(
-            obs=obs, action=action, reward=cfg.reward_scale * nxt.reward,
-            discount=cfg.gamma * (1.0 - done * (1.0 - truncation)), next_obs=nxt.info["terminal_obs"])
+            obs=obs,
+            action=action,
+            reward=cfg.reward_scale * nxt.reward,
+            discount=cfg.gamma * (1.0 - done * (1.0 - truncation)),
+            next_obs=nxt.info["terminal_obs"],
+        )
         buffer = replay.insert(state.buffer, transition)
-        normalizer = norm_lib.update(state.normalizer, across.gather(obs)) if cfg.normalize_obs else state.normalizer
+        normalizer = (
+            norm_lib.update(state.normalizer, across.gather(obs)) if cfg.normalize_obs else state.normalizer
+        )
 
         ready = buffer.size >= jnp.maximum(cfg.learning_starts, 1)
         updated, losses = update_agent(state.agent, buffer, normalizer, key_update)
@@ -232,22 +296,35 @@ def make_step(cfg: OffPolicyConfig, env: Env, agent: Agent, obs_layout: str,
         steps = state.episode_steps + 1
         ended = done > 0
         metrics = {
-            "episodes": jnp.sum(ended), "episode_distance_sum": jnp.sum(jnp.where(ended, distance, 0.0)),
-            "episode_steps_sum": jnp.sum(jnp.where(ended, steps, 0)), "reward": jnp.mean(nxt.reward),
-            "updating": ready.astype(jnp.float32), "param_noise_std": noise_std,
+            "episodes": jnp.sum(ended),
+            "episode_distance_sum": jnp.sum(jnp.where(ended, distance, 0.0)),
+            "episode_steps_sum": jnp.sum(jnp.where(ended, steps, 0)),
+            "reward": jnp.mean(nxt.reward),
+            "updating": ready.astype(jnp.float32),
+            "param_noise_std": noise_std,
             **{k: jnp.where(ready, v.mean(), 0.0) for k, v in losses.items()},
         }
         new = state.replace(
-            agent=agent_state, buffer=buffer, normalizer=normalizer, env_state=nxt,
-            ou=jnp.where(ended[:, None], cfg.ou_mu, ou), behaviour_params=behaviour, param_noise_std=noise_std,
-            episode_distance=jnp.where(ended, 0.0, distance), episode_steps=jnp.where(ended, 0, steps),
-            key=key, env_steps=state.env_steps + obs.shape[0] * across.num_devices)
+            agent=agent_state,
+            buffer=buffer,
+            normalizer=normalizer,
+            env_state=nxt,
+            ou=jnp.where(ended[:, None], cfg.ou_mu, ou),
+            behaviour_params=behaviour,
+            param_noise_std=noise_std,
+            episode_distance=jnp.where(ended, 0.0, distance),
+            episode_steps=jnp.where(ended, 0, steps),
+            key=key,
+            env_steps=state.env_steps + obs.shape[0] * across.num_devices,
+        )
         return new, metrics
 
     return step
 
 
-def make_epoch(cfg: OffPolicyConfig, env: Env, agent: Agent, obs_layout: str, steps_per_epoch: int, mesh=None):
+def make_epoch(
+    cfg: OffPolicyConfig, env: Env, agent: Agent, obs_layout: str, steps_per_epoch: int, mesh=None
+):
     """Jitted ``epoch(state) -> (state, metrics summed or averaged over the epoch and the
     devices)``, state donated. With ``mesh``: over ``init_stacked``'s state, ``agent`` built
     with ``axis_name=parallel.AXIS``."""
@@ -260,7 +337,9 @@ def make_epoch(cfg: OffPolicyConfig, env: Env, agent: Agent, obs_layout: str, st
 
     def epoch(state):
         state, metrics = jax.lax.scan(step, state, None, length=steps_per_epoch)
-        return state, {k: across.sum(v.sum()) if k in sums else across.mean(v.mean()) for k, v in metrics.items()}
+        return state, {
+            k: across.sum(v.sum()) if k in sums else across.mean(v.mean()) for k, v in metrics.items()
+        }
 
     if mesh is None:
         return jax.jit(epoch, donate_argnums=0)
@@ -270,5 +349,13 @@ def make_epoch(cfg: OffPolicyConfig, env: Env, agent: Agent, obs_layout: str, st
         return jax.tree.map(lambda x: x[None], state), metrics
 
     spec = parallel.stacked_sharding(mesh).spec  # check_vma off: envs return constants (a bandit's done)
-    return jax.jit(jax.shard_map(per_device, mesh=mesh, in_specs=spec, out_specs=(spec, jax.sharding.PartitionSpec()),
-                                 check_vma=False), donate_argnums=0)
+    return jax.jit(
+        jax.shard_map(
+            per_device,
+            mesh=mesh,
+            in_specs=spec,
+            out_specs=(spec, jax.sharding.PartitionSpec()),
+            check_vma=False,
+        ),
+        donate_argnums=0,
+    )

@@ -46,8 +46,10 @@ def make_mesh(num_devices: int) -> Mesh | None:
     """A 1-D mesh over the first ``num_devices`` devices (all processes'); None for one device."""
     devices = jax.devices()
     if not 1 <= num_devices <= len(devices):
-        raise ValueError(f"num_devices={num_devices}, but {len(devices)} devices are visible "
-                         f"({devices[0].platform}); 0 uses them all")
+        raise ValueError(
+            f"num_devices={num_devices}, but {len(devices)} devices are visible "
+            f"({devices[0].platform}); 0 uses them all"
+        )
     return None if num_devices == 1 else Mesh(np.array(devices[:num_devices]), (AXIS,))
 
 
@@ -61,16 +63,22 @@ def per_device(cfg, n: int):
     for name in ("batch_size", "replay_size", "learning_starts"):
         if getattr(cfg, name) % n:
             raise ValueError(f"algo.{name}={getattr(cfg, name)} must be a multiple of the {n} devices")
-    return dataclasses.replace(cfg, batch_size=cfg.batch_size // n, replay_size=cfg.replay_size // n,
-                               learning_starts=cfg.learning_starts // n)
+    return dataclasses.replace(
+        cfg,
+        batch_size=cfg.batch_size // n,
+        replay_size=cfg.replay_size // n,
+        learning_starts=cfg.learning_starts // n,
+    )
 
 
 def optimizer(base: optax.GradientTransformation, axis_name: str | None) -> optax.GradientTransformation:
     """``base`` after averaging the gradients over ``axis_name`` (``base`` itself without one)."""
     if axis_name is None:
         return base
-    mean = optax.GradientTransformation(lambda params: optax.EmptyState(),
-                                        lambda grads, state, params=None: (jax.lax.pmean(grads, axis_name), state))
+    mean = optax.GradientTransformation(
+        lambda params: optax.EmptyState(),
+        lambda grads, state, params=None: (jax.lax.pmean(grads, axis_name), state),
+    )
     return optax.chain(mean, base)
 
 

@@ -112,15 +112,19 @@ class PPOConfig(SurvivalShapingSettings):
             if getattr(self, name) < 1:
                 raise ValueError(f"algo.{name} must be >= 1, got {getattr(self, name)}")
         if self.normalizer_warmup < 0 or (self.normalizer_warmup and not self.normalize_obs):
-            raise ValueError(f"algo.normalizer_warmup must be >= 0, and 0 without algo.normalize_obs, got "
-                             f"{self.normalizer_warmup}")
+            raise ValueError(
+                f"algo.normalizer_warmup must be >= 0, and 0 without algo.normalize_obs, got "
+                f"{self.normalizer_warmup}"
+            )
 
     def check_num_envs(self, num_envs: int):
         """Raise ValueError unless ``num_envs`` divides ``sequences_per_update`` (each env unrolls an equal share)."""
         if self.sequences_per_update % num_envs:
-            raise ValueError(f"num_envs={num_envs} must divide algo.batch_size * algo.num_minibatches = "
-                             f"{self.batch_size} * {self.num_minibatches} = {self.sequences_per_update} "
-                             "(sequences per update; each env unrolls an equal share)")
+            raise ValueError(
+                f"num_envs={num_envs} must divide algo.batch_size * algo.num_minibatches = "
+                f"{self.batch_size} * {self.num_minibatches} = {self.sequences_per_update} "
+                "(sequences per update; each env unrolls an equal share)"
+            )
 
     def warmup_steps(self, num_envs: int, restoring: bool = False) -> int:
         """Env steps of the normalizer warm-up: ``normalizer_warmup * num_envs``, none when restoring."""
@@ -164,14 +168,29 @@ PRESETS = {
     # (updates of 5,120 env steps) at 256 envs it passed 10 m in 1000-step test episodes after
     # 261-549 s of training on one H100 (seeds 0-3; docs/training.md, Results).
     "ppo": PPOConfig(
-        policy_hidden=(128, 128, 128, 128), value_hidden=(256, 256, 256, 256, 256), activation="swish",
-        gamma=0.99, gae_lambda=0.95, learning_rate=3e-4, entropy_cost=0.0, clipping_epsilon=0.2, unroll_length=20,
-        batch_size=256, num_minibatches=16, num_updates_per_batch=4, normalize_obs=True, normalizer_warmup=100,
-        reward_scale=10.0, alive_bonus=0.02, max_grad_norm=1.0),
+        policy_hidden=(128, 128, 128, 128),
+        value_hidden=(256, 256, 256, 256, 256),
+        activation="swish",
+        gamma=0.99,
+        gae_lambda=0.95,
+        learning_rate=3e-4,
+        entropy_cost=0.0,
+        clipping_epsilon=0.2,
+        unroll_length=20,
+        batch_size=256,
+        num_minibatches=16,
+        num_updates_per_batch=4,
+        normalize_obs=True,
+        normalizer_warmup=100,
+        reward_scale=10.0,
+        alive_bonus=0.02,
+        max_grad_norm=1.0,
+    ),
 }
 
 
 # -- the env brax trains on -------------------------------------------------------------------
+
 
 class UnitActions(Wrapper):
     """Actions in [-1, 1] (brax's tanh-squashed policy) mapped to excitations (a + 1) / 2 in [0, 1]."""
@@ -196,13 +215,17 @@ class EpisodeStats(Wrapper):
         nxt = self.env.step(state.replace(info=inner), action)
         keep = 1.0 - state.info["episode_done"]  # a new episode started after a done step
         prev = state.info["episode_metrics"]
-        stats = {"sum_reward": prev["sum_reward"] * keep + nxt.reward, "length": prev["length"] * keep + 1.0,
-                 "distance": prev["distance"] * keep + nxt.metrics["reward/progress"]}
+        stats = {
+            "sum_reward": prev["sum_reward"] * keep + nxt.reward,
+            "length": prev["length"] * keep + 1.0,
+            "distance": prev["distance"] * keep + nxt.metrics["reward/progress"],
+        }
         return nxt.replace(info={**nxt.info, "episode_metrics": stats, "episode_done": nxt.done})
 
 
-def wrap_for_brax(env: Env, episode_length: int | None = None, action_repeat: int = 1,
-                  randomization_fn=None) -> Env:
+def wrap_for_brax(
+    env: Env, episode_length: int | None = None, action_repeat: int = 1, randomization_fn=None
+) -> Env:
     """``ppo.train``'s ``wrap_env_fn``: batched, unit actions, episode stats (module docstring)."""
     from brax.envs.wrappers.training import VmapWrapper
 
@@ -214,12 +237,17 @@ def wrap_for_brax(env: Env, episode_length: int | None = None, action_repeat: in
 
 # -- networks ----------------------------------------------------------------------------------
 
+
 def network_factory(cfg: PPOConfig) -> Callable:
     """Brax's ``make_ppo_networks`` with ``cfg``'s sizes and activation (tanh-normal policy)."""
     from brax.training.agents.ppo import networks as ppo_networks
 
-    return functools.partial(ppo_networks.make_ppo_networks, policy_hidden_layer_sizes=tuple(cfg.policy_hidden),
-                             value_hidden_layer_sizes=tuple(cfg.value_hidden), activation=ACTIVATIONS[cfg.activation])
+    return functools.partial(
+        ppo_networks.make_ppo_networks,
+        policy_hidden_layer_sizes=tuple(cfg.policy_hidden),
+        value_hidden_layer_sizes=tuple(cfg.value_hidden),
+        activation=ACTIVATIONS[cfg.activation],
+    )
 
 
 def init_params(cfg: PPOConfig, obs_size: int, action_size: int = 18, key: jax.Array | None = None) -> tuple:
@@ -229,8 +257,11 @@ def init_params(cfg: PPOConfig, obs_size: int, action_size: int = 18, key: jax.A
 
     key = jax.random.PRNGKey(0) if key is None else key
     nets = network_factory(cfg)(obs_size, action_size)
-    return (running_statistics.init_state(jnp.zeros(obs_size, jnp.float32)), nets.policy_network.init(key),
-            nets.value_network.init(key))
+    return (
+        running_statistics.init_state(jnp.zeros(obs_size, jnp.float32)),
+        nets.policy_network.init(key),
+        nets.value_network.init(key),
+    )
 
 
 def make_inference(cfg: PPOConfig, obs_size: int, action_size: int = 18):
@@ -266,7 +297,9 @@ def warmup_params(env: Env, cfg: PPOConfig, num_envs: int, key: jax.Array) -> tu
     from brax.training.acme import running_statistics
 
     key_init, key_reset, key_act = jax.random.split(key, 3)
-    normalizer, policy_params, value_params = init_params(cfg, env.observation_size, env.action_size, key_init)
+    normalizer, policy_params, value_params = init_params(
+        cfg, env.observation_size, env.action_size, key_init
+    )
     policy = make_inference(cfg, env.observation_size, env.action_size)
     reset, step = jax.vmap(env.reset), jax.vmap(UnitActions(env).step)
 
@@ -287,6 +320,7 @@ def warmup_params(env: Env, cfg: PPOConfig, num_envs: int, key: jax.Array) -> tu
 
 # -- training ----------------------------------------------------------------------------------
 
+
 class _Stop(Exception):
     """Raised out of brax's loop when progress_fn asks to stop."""
 
@@ -297,10 +331,21 @@ def _frame_skip(env: Env) -> int:
     return max(1, round(env.dt / CONTROL_DT))
 
 
-def train_ppo(env: Env, eval_env: Env | None, cfg: PPOConfig, *, num_envs: int, total_steps: int, seed: int = 0,
-              num_epochs: int = 1, progress_fn: Callable[[int, dict, tuple], Any] | None = None,
-              num_eval_envs: int = 16, restore_params: tuple | None = None, max_devices: int | None = None,
-              log_training_metrics: bool = True) -> tuple:
+def train_ppo(
+    env: Env,
+    eval_env: Env | None,
+    cfg: PPOConfig,
+    *,
+    num_envs: int,
+    total_steps: int,
+    seed: int = 0,
+    num_epochs: int = 1,
+    progress_fn: Callable[[int, dict, tuple], Any] | None = None,
+    num_eval_envs: int = 16,
+    restore_params: tuple | None = None,
+    max_devices: int | None = None,
+    log_training_metrics: bool = True,
+) -> tuple:
     """Train with brax's PPO on ``env`` (a single-env ``RunEnv`` or ``make_env`` env with
     auto-reset; brax vmaps it over ``num_envs``) for at least ``total_steps`` env steps; returns
     brax's params (observation normalizer ``RunningStatisticsState``, policy params, value params)
@@ -335,20 +380,28 @@ def train_ppo(env: Env, eval_env: Env | None, cfg: PPOConfig, *, num_envs: int, 
     from brax.training.agents.ppo import train as brax_ppo
 
     install_jax_shims_for_brax()
-    for name, value in (("num_envs", num_envs), ("total_steps", total_steps), ("num_epochs", num_epochs),
-                        ("num_eval_envs", num_eval_envs)):
+    for name, value in (
+        ("num_envs", num_envs),
+        ("total_steps", total_steps),
+        ("num_epochs", num_epochs),
+        ("num_eval_envs", num_eval_envs),
+    ):
         if not isinstance(value, (int, np.integer)) or value < 1:
             raise ValueError(f"{name} must be an int >= 1, got {value!r}")
     if not env.auto_reset:
         raise ValueError("train_ppo needs an env with auto_reset=True (RunEnv's default)")
     if eval_env is not None and eval_env.auto_reset:
-        raise ValueError("train_ppo's eval_env needs auto_reset=False (brax's evaluator reads info['steps'] "
-                         "at the last step)")
+        raise ValueError(
+            "train_ppo's eval_env needs auto_reset=False (brax's evaluator reads info['steps'] "
+            "at the last step)"
+        )
     cfg.check_num_envs(num_envs)
     devices = min(jax.local_device_count(), max_devices or jax.local_device_count())
     if num_envs % devices or cfg.batch_size % devices:
-        raise ValueError(f"num_envs={num_envs} and algo.batch_size={cfg.batch_size} must be multiples of the "
-                         f"{devices} devices used (set max_devices)")
+        raise ValueError(
+            f"num_envs={num_envs} and algo.batch_size={cfg.batch_size} must be multiples of the "
+            f"{devices} devices used (set max_devices)"
+        )
 
     env = survival_shaped(env, cfg.alive_bonus, cfg.fall_penalty)
     frame_skip = _frame_skip(env)
@@ -381,7 +434,9 @@ def train_ppo(env: Env, eval_env: Env | None, cfg: PPOConfig, *, num_envs: int, 
             out["train/episode_reward"] = episode["episode/sum_reward"]
         if "eval/episode_reward/progress" in metrics:  # sums over each episode's steps, mean over episodes
             out["eval/distance_m"] = float(metrics["eval/episode_reward/progress"])
-            out["eval/steps"] = float(metrics["eval/avg_episode_length"])  # RunEnv's info["steps"]: control steps
+            out["eval/steps"] = float(
+                metrics["eval/avg_episode_length"]
+            )  # RunEnv's info["steps"]: control steps
             out["eval/episode_reward"] = float(metrics["eval/episode_reward"])
         if progress_fn is not None and progress_fn(warmup + int(step), out, state["params"]):
             raise _Stop
@@ -389,17 +444,39 @@ def train_ppo(env: Env, eval_env: Env | None, cfg: PPOConfig, *, num_envs: int, 
     max_steps = env.config.max_episode_steps
     num_timesteps = cfg.planned_steps(total_steps, num_epochs, warmup) - warmup
     kwargs = dict(
-        num_timesteps=num_timesteps, max_devices_per_host=max_devices, wrap_env=True, wrap_env_fn=wrap_for_brax,
-        num_envs=num_envs, episode_length=math.ceil(max_steps / frame_skip), action_repeat=1,
-        learning_rate=cfg.learning_rate, entropy_cost=cfg.entropy_cost, discounting=cfg.gamma,
-        unroll_length=cfg.unroll_length, batch_size=cfg.batch_size, num_minibatches=cfg.num_minibatches,
-        num_updates_per_batch=cfg.num_updates_per_batch, normalize_observations=cfg.normalize_obs,
-        reward_scaling=cfg.reward_scale, clipping_epsilon=cfg.clipping_epsilon, gae_lambda=cfg.gae_lambda,
-        max_grad_norm=cfg.max_grad_norm or None, normalize_advantage=cfg.normalize_advantage,
-        vf_loss_coefficient=cfg.vf_loss_coefficient, network_factory=factory, seed=seed,
-        num_evals=num_epochs + 1, eval_env=eval_env, num_eval_envs=num_eval_envs if eval_env is not None else 1,
-        deterministic_eval=True, run_evals=eval_env is not None, log_training_metrics=log_training_metrics,
-        progress_fn=on_progress, policy_params_fn=on_params, restore_params=restore_params)
+        num_timesteps=num_timesteps,
+        max_devices_per_host=max_devices,
+        wrap_env=True,
+        wrap_env_fn=wrap_for_brax,
+        num_envs=num_envs,
+        episode_length=math.ceil(max_steps / frame_skip),
+        action_repeat=1,
+        learning_rate=cfg.learning_rate,
+        entropy_cost=cfg.entropy_cost,
+        discounting=cfg.gamma,
+        unroll_length=cfg.unroll_length,
+        batch_size=cfg.batch_size,
+        num_minibatches=cfg.num_minibatches,
+        num_updates_per_batch=cfg.num_updates_per_batch,
+        normalize_observations=cfg.normalize_obs,
+        reward_scaling=cfg.reward_scale,
+        clipping_epsilon=cfg.clipping_epsilon,
+        gae_lambda=cfg.gae_lambda,
+        max_grad_norm=cfg.max_grad_norm or None,
+        normalize_advantage=cfg.normalize_advantage,
+        vf_loss_coefficient=cfg.vf_loss_coefficient,
+        network_factory=factory,
+        seed=seed,
+        num_evals=num_epochs + 1,
+        eval_env=eval_env,
+        num_eval_envs=num_eval_envs if eval_env is not None else 1,
+        deterministic_eval=True,
+        run_evals=eval_env is not None,
+        log_training_metrics=log_training_metrics,
+        progress_fn=on_progress,
+        policy_params_fn=on_params,
+        restore_params=restore_params,
+    )
     try:
         return brax_ppo.train(env, **kwargs)[1]
     except _Stop:
@@ -407,6 +484,7 @@ def train_ppo(env: Env, eval_env: Env | None, cfg: PPOConfig, *, num_envs: int, 
 
 
 # -- export ------------------------------------------------------------------------------------
+
 
 def policy_network(cfg: PPOConfig, params) -> dict:
     """The policy of ``params`` ((normalizer, policy[, value]), brax's) as ``l2r_jax.policy.save_policy``'s
@@ -417,6 +495,13 @@ def policy_network(cfg: PPOConfig, params) -> dict:
     from l2r_jax.policy import brax_mlp_layers
 
     normalizer, policy = jax.device_get(tuple(params)[:2])
-    mean, std = (np.asarray(normalizer.mean), np.asarray(normalizer.std)) if cfg.normalize_obs else (None, None)
-    return {"layers": brax_mlp_layers(policy), "activation": cfg.activation, "output": "tanh01", "obs_mean": mean,
-            "obs_std": std}
+    mean, std = (
+        (np.asarray(normalizer.mean), np.asarray(normalizer.std)) if cfg.normalize_obs else (None, None)
+    )
+    return {
+        "layers": brax_mlp_layers(policy),
+        "activation": cfg.activation,
+        "output": "tanh01",
+        "obs_mean": mean,
+        "obs_std": std,
+    }

@@ -33,8 +33,10 @@ from l2r_jax.envs.task import (
 from l2r_jax.names import MUSCLE_NAMES
 from l2r_jax.physics import step as opensim_physics
 
-_UNSTABLE = np.array([mujoco.mjtWarning.mjWARN_BADQPOS, mujoco.mjtWarning.mjWARN_BADQVEL,
-                      mujoco.mjtWarning.mjWARN_BADQACC], dtype=int)
+_UNSTABLE = np.array(
+    [mujoco.mjtWarning.mjWARN_BADQPOS, mujoco.mjtWarning.mjWARN_BADQVEL, mujoco.mjtWarning.mjWARN_BADQACC],
+    dtype=int,
+)
 
 
 def _observation_gather(m: mujoco.MjModel, lay: mdl.Layout) -> np.ndarray:
@@ -42,8 +44,17 @@ def _observation_gather(m: mujoco.MjModel, lay: mdl.Layout) -> np.ndarray:
     strength (2,), next obstacle (3,)) that give ``task.observation``'s layout."""
     v, com = m.nq, m.nq + m.nv + 3 * m.nbody
     bodies = m.nq + m.nv + (3 * lay.observed_bodies[:, None] + np.arange(2)).ravel()
-    return np.concatenate([lay.qpos[:3], v + lay.qvel[:3], lay.qpos[3:], v + lay.qvel[3:],
-                           com + np.array([0, 1, 3, 4]), bodies, com + 6 + np.arange(5)])
+    return np.concatenate(
+        [
+            lay.qpos[:3],
+            v + lay.qvel[:3],
+            lay.qpos[3:],
+            v + lay.qvel[3:],
+            com + np.array([0, 1, 3, 4]),
+            bodies,
+            com + 6 + np.arange(5),
+        ]
+    )
 
 
 class CpuRunEnv:
@@ -52,8 +63,14 @@ class CpuRunEnv:
     def __init__(self, config: EnvConfig | None = None, **overrides):
         self.config = config = dataclasses.replace(EnvConfig.of(config), **overrides)
         self.n_slots = num_obstacles(config.difficulty, config.max_obstacles)
-        self.model = m = mdl.build(self.n_slots, config.model_path, config.solver_iterations, config.ls_iterations,
-                                   config.physics, config.timestep)
+        self.model = m = mdl.build(
+            self.n_slots,
+            config.model_path,
+            config.solver_iterations,
+            config.ls_iterations,
+            config.physics,
+            config.timestep,
+        )
         self.data = mujoco.MjData(m)
         self.layout = mdl.layout(m)
         self.n_substeps = substeps(m.opt.timestep)
@@ -74,16 +91,24 @@ class CpuRunEnv:
         """Default pose at rest; the course of ``seed`` (graded draw) or the given one."""
         if obstacles is None:
             if seed is None:
-                seed = int(np.random.default_rng().integers(2 ** 31))
-            obstacles, drawn_strength = obstacles_2017(seed, self.config.difficulty, self.config.max_obstacles)
+                seed = int(np.random.default_rng().integers(2**31))
+            obstacles, drawn_strength = obstacles_2017(
+                seed, self.config.difficulty, self.config.max_obstacles
+            )
             strength = drawn_strength if strength is None else strength
-        self.obstacles, self.active = fill_slots(np, np.asarray(obstacles, dtype=float).reshape(-1, 3), self.n_slots)
+        self.obstacles, self.active = fill_slots(
+            np, np.asarray(obstacles, dtype=float).reshape(-1, 3), self.n_slots
+        )
         self.strength = np.ones(2) if strength is None else np.asarray(strength, dtype=float).reshape(2)
         self._apply_course()
-        self._ahead = [(x + r, [x, y, r]) for (x, y, r), on in zip(self.obstacles.tolist(), self.active.tolist()) if on]
+        self._ahead = [
+            (x + r, [x, y, r]) for (x, y, r), on in zip(self.obstacles.tolist(), self.active.tolist()) if on
+        ]
         mocap_pos = np.zeros((self.model.nmocap, 3))
         mocap_pos[self.layout.obstacle_mocap, :2] = self.obstacles[:, :2]
-        userdata = None if self.stepper is None else self.stepper.physics.initial_userdata(self.strength_scale)
+        userdata = (
+            None if self.stepper is None else self.stepper.physics.initial_userdata(self.strength_scale)
+        )
         mdl.at_rest(self.model, self.data, userdata=userdata, mocap_pos=mocap_pos)
         self.steps = 0
         self._obs = self._observe()
@@ -106,8 +131,17 @@ class CpuRunEnv:
         m, d, root = self.model, self.data, self.layout.human_root
         mujoco.mj_subtreeVel(m, d)  # subtree_linvel[pelvis] is mdl.com_velocity of the human (a test checks)
         nxt = self.obstacles_ahead(float(d.qpos[self.layout.qpos[1]]), 1) or [NO_OBSTACLE]
-        return np.concatenate((d.qpos, d.qvel, d.xpos.ravel(), d.subtree_com[root], d.subtree_linvel[root],
-                               self.strength, nxt[0]))[self._gather]
+        return np.concatenate(
+            (
+                d.qpos,
+                d.qvel,
+                d.xpos.ravel(),
+                d.subtree_com[root],
+                d.subtree_linvel[root],
+                self.strength,
+                nxt[0],
+            )
+        )[self._gather]
 
     def obstacles_ahead(self, pelvis_x: float, n: int) -> list[list[float]]:
         """The first ``n`` active obstacles with x + radius >= ``pelvis_x``, in x order, as
@@ -163,17 +197,25 @@ class CpuRunEnv:
         d, lay = self.data, self.layout
         self.steps += 1
         # A sum is non-finite iff a term is (MuJoCo keeps |qpos|, |qvel| < 1e10): one test for all of them
-        finite = self._resets() == resets and math.isfinite(np.add.reduce(d.qpos) + np.add.reduce(d.qvel)
-                                                            + np.add.reduce(d.act) + np.add.reduce(d.userdata))
+        finite = self._resets() == resets and math.isfinite(
+            np.add.reduce(d.qpos) + np.add.reduce(d.qvel) + np.add.reduce(d.act) + np.add.reduce(d.userdata)
+        )
         if finite:
             self._obs = self._observe()
             # task.reward on Python floats (a test checks the two equal): progress - 1e-7 |torques|
             rew = float(d.qpos[lay.qpos[1]] - x_before) - LIGAMENT_PENALTY * math.hypot(*self._ligaments(d))
         else:
             rew = 0.0
-        fell, done, truncation = episode_end(np, self._obs[2], self.steps, self.config.max_episode_steps, finite)
-        info = {"steps": self.steps, "fell": bool(fell), "truncation": bool(truncation), "nonfinite_actions": n_bad,
-                "nonfinite_sim": not finite}
+        fell, done, truncation = episode_end(
+            np, self._obs[2], self.steps, self.config.max_episode_steps, finite
+        )
+        info = {
+            "steps": self.steps,
+            "fell": bool(fell),
+            "truncation": bool(truncation),
+            "nonfinite_actions": n_bad,
+            "nonfinite_sim": not finite,
+        }
         return self._obs.copy(), rew, bool(done), info
 
 
@@ -189,7 +231,12 @@ def step_many(envs: list[CpuRunEnv], actions) -> list[tuple]:
         for env, (action, _) in zip(envs, prepared):
             mdl.control_step(env.model, env.data, env._ligaments, action, env.n_substeps)
     else:
-        first.stepper.step([env.data for env in envs], [a for a, _ in prepared], first.n_substeps,
-                           [env.strength_scale for env in envs], np.stack([env.obstacles[:, :2] for env in envs]),
-                           np.stack([env._obstacle_radius for env in envs]))
+        first.stepper.step(
+            [env.data for env in envs],
+            [a for a, _ in prepared],
+            first.n_substeps,
+            [env.strength_scale for env in envs],
+            np.stack([env.obstacles[:, :2] for env in envs]),
+            np.stack([env._obstacle_radius for env in envs]),
+        )
     return [env._finish(x, resets, n_bad) for env, (x, resets), (_, n_bad) in zip(envs, before, prepared)]

@@ -69,14 +69,22 @@ class RunEnv(Env):
         config = dataclasses.replace(EnvConfig.of(config), **settings)
         self.config, self.auto_reset = config, auto_reset
         self.n_slots = num_obstacles(config.difficulty, config.max_obstacles)
-        m = mdl.build(self.n_slots, config.model_path, config.solver_iterations, config.ls_iterations,
-                      config.physics, config.timestep)
+        m = mdl.build(
+            self.n_slots,
+            config.model_path,
+            config.solver_iterations,
+            config.ls_iterations,
+            config.physics,
+            config.timestep,
+        )
         self.mj_model = m
         self.layout = mdl.layout(m)
         self.n_substeps = substeps(m.opt.timestep)
         self.mjx_model = mjx.put_model(m)
         self.physics = opensim_physics.Physics.from_model(m) if config.physics == "opensim" else None
-        userdata = None if self.physics is None else self.physics.initial_userdata(np.zeros(len(MUSCLE_NAMES)))
+        userdata = (
+            None if self.physics is None else self.physics.initial_userdata(np.zeros(len(MUSCLE_NAMES)))
+        )
         d = mdl.at_rest(m, userdata=userdata)  # the muscles' start impulse: _reset adds it
         self._data0 = mjx.put_data(m, d)
         self._lig_params = jnp.asarray(self.layout.ligament_params)
@@ -123,16 +131,26 @@ class RunEnv(Env):
         data = self._place_obstacles(self._data0, course)
         if self.physics is not None:
             impulse = self._strength_scale(course) @ self.physics.reset_impulse
-            userdata = data.userdata.at[opensim_physics.PENDING_IMPULSE].set(impulse.astype(data.userdata.dtype))
+            userdata = data.userdata.at[opensim_physics.PENDING_IMPULSE].set(
+                impulse.astype(data.userdata.dtype)
+            )
             data = data.replace(userdata=userdata)
         obs = self._observe(data, course)
         zero = jnp.zeros((), jnp.float32)
         info = {
-            "course": course, "steps": jnp.zeros((), jnp.int32), "key": key_next,
-            "terminal_obs": obs, "truncation": zero, "nonfinite_actions": jnp.zeros((), jnp.int32),
+            "course": course,
+            "steps": jnp.zeros((), jnp.int32),
+            "key": key_next,
+            "terminal_obs": obs,
+            "truncation": zero,
+            "nonfinite_actions": jnp.zeros((), jnp.int32),
             "nonfinite_sim": zero,
         }
-        metrics = {"reward/progress": zero, "reward/ligaments": zero, "pelvis_x": data.qpos[self.layout.qpos[1]]}
+        metrics = {
+            "reward/progress": zero,
+            "reward/ligaments": zero,
+            "pelvis_x": data.qpos[self.layout.qpos[1]],
+        }
         return State(data, obs, zero, zero, metrics, info)
 
     def _place_obstacles(self, data: mjx.Data, course: Course) -> mjx.Data:
@@ -159,10 +177,14 @@ class RunEnv(Env):
         m = self.mjx_model
         if self.config.difficulty >= 2:
             scale = self._strength_scale(course)
-            m = m.replace(actuator_gainprm=m.actuator_gainprm.at[:, 2].multiply(scale),
-                          actuator_biasprm=m.actuator_biasprm.at[:, 2].multiply(scale))
+            m = m.replace(
+                actuator_gainprm=m.actuator_gainprm.at[:, 2].multiply(scale),
+                actuator_biasprm=m.actuator_biasprm.at[:, 2].multiply(scale),
+            )
         if self.n_slots and not self.config.quirks_2017:
-            m = m.replace(geom_size=m.geom_size.at[self.layout.obstacle_geoms, 0].set(self._obstacle_radius(course)))
+            m = m.replace(
+                geom_size=m.geom_size.at[self.layout.obstacle_geoms, 0].set(self._obstacle_radius(course))
+            )
         return m
 
     # -- dynamics ------------------------------------------------------------------------
@@ -189,7 +211,10 @@ class RunEnv(Env):
 
         def substep(d):
             tau = mdl.ligament_torques(jnp, d.qpos[lay.qpos[3:]], d.qvel[lay.qvel[3:]], self._lig_params)
-            return mjx.step(m, d.replace(qfrc_applied=jnp.zeros_like(d.qfrc_applied).at[lay.ligament_dofs].set(tau)))
+            return mjx.step(
+                m, d.replace(qfrc_applied=jnp.zeros_like(d.qfrc_applied).at[lay.ligament_dofs].set(tau))
+            )
+
         return substep
 
     def _opensim_substep(self, m: mjx.Model, excitation: jax.Array, course: Course):
@@ -202,27 +227,47 @@ class RunEnv(Env):
             d = mjx.fwd_position(m, d)
             d = mjx.fwd_velocity(m, d)
             q, qd = d.qpos[phys.leg_qpos], d.qvel[phys.leg_dofs]
-            userdata, leg_force = opensim_physics.muscle_step(jnp, phys, excitation, d.userdata, q, qd, strength)
+            userdata, leg_force = opensim_physics.muscle_step(
+                jnp, phys, excitation, d.userdata, q, qd, strength
+            )
             centres = d.geom_xpos[phys.sphere_geoms]
             jac = opensim_physics.sphere_jacobians(jnp, phys, d.cdof, d.subtree_com[phys.root_body], centres)
-            force, damping, stiffness = opensim_physics.contact_forces(jnp, phys, centres, jac, d.qvel, obstacles, radius)
-            force = force.at[phys.leg_dofs].add(leg_force + mdl.ligament_torques(jnp, q, qd, self._lig_params))
+            force, damping, stiffness = opensim_physics.contact_forces(
+                jnp, phys, centres, jac, d.qvel, obstacles, radius
+            )
+            force = force.at[phys.leg_dofs].add(
+                leg_force + mdl.ligament_torques(jnp, q, qd, self._lig_params)
+            )
             d = d.replace(qfrc_applied=force, userdata=userdata)
             d = mjx.fwd_actuation(m, d)
             d = mjx.fwd_acceleration(m, d)
             d = mjx.solve(m, d)
-            qpos, qvel = opensim_physics.integrate(jnp, phys.timestep, mjx.full_m(m, d), damping, stiffness, d.qacc, d.qpos,
-                                           d.qvel)
+            qpos, qvel = opensim_physics.integrate(
+                jnp, phys.timestep, mjx.full_m(m, d), damping, stiffness, d.qacc, d.qpos, d.qvel
+            )
             return d.replace(qpos=qpos, qvel=qvel, time=d.time + phys.timestep, qacc_warmstart=d.qacc)
+
         return substep
 
     def _observe(self, data: mjx.Data, course: Course) -> jax.Array:
         lay = self.layout
         com = data.subtree_com[lay.human_root]
         bodies = lay.human_bodies
-        com_vel = mdl.com_velocity(jnp, data.cvel[bodies], data.xipos[bodies], com, self.mjx_model.body_mass[bodies])
-        return observation(jnp, data.qpos, data.qvel, data.xpos, com, com_vel, course.obstacles,
-                           course.active, course.strength, lay).astype(jnp.float32)
+        com_vel = mdl.com_velocity(
+            jnp, data.cvel[bodies], data.xipos[bodies], com, self.mjx_model.body_mass[bodies]
+        )
+        return observation(
+            jnp,
+            data.qpos,
+            data.qvel,
+            data.xpos,
+            com,
+            com_vel,
+            course.obstacles,
+            course.active,
+            course.strength,
+            lay,
+        ).astype(jnp.float32)
 
     def ligament_torques(self, data: mjx.Data) -> jax.Array:
         """(6,) ligament generalized forces (N m) at ``data``."""
@@ -242,31 +287,46 @@ class RunEnv(Env):
         action = jnp.clip(jnp.where(bad, 0.0, action), 0.0, 1.0)
         data = self._simulate(state.pipeline_state, action, course)
 
-        finite = (jnp.all(jnp.isfinite(data.qpos)) & jnp.all(jnp.isfinite(data.qvel)) & jnp.all(jnp.isfinite(data.act))
-                  & jnp.all(jnp.isfinite(data.userdata)))
+        finite = (
+            jnp.all(jnp.isfinite(data.qpos))
+            & jnp.all(jnp.isfinite(data.qvel))
+            & jnp.all(jnp.isfinite(data.act))
+            & jnp.all(jnp.isfinite(data.userdata))
+        )
         data = jax.tree.map(lambda new, old: jnp.where(finite, new, old), data, state.pipeline_state)
         obs = self._observe(data, course)
         progress = data.qpos[lay.qpos[1]] - state.pipeline_state.qpos[lay.qpos[1]]
         rew, penalty = reward(jnp, progress, self.ligament_torques(data))
         rew = jnp.where(finite, rew, 0.0)
         steps = info["steps"] + 1
-        _, done, truncation = episode_end(jnp, data.qpos[lay.qpos[2]], steps, self.config.max_episode_steps, finite)
+        _, done, truncation = episode_end(
+            jnp, data.qpos[lay.qpos[2]], steps, self.config.max_episode_steps, finite
+        )
         new_info = {
-            **info, "steps": steps, "terminal_obs": obs,
+            **info,
+            "steps": steps,
+            "terminal_obs": obs,
             "truncation": truncation.astype(jnp.float32),
             "nonfinite_actions": jnp.sum(bad).astype(jnp.int32),
             "nonfinite_sim": (~finite).astype(jnp.float32),
         }
         f32 = lambda x: x.astype(jnp.float32)
-        metrics = {"reward/progress": f32(jnp.where(finite, progress, 0.0)), "reward/ligaments": f32(-penalty),
-                   "pelvis_x": data.qpos[lay.qpos[1]]}
+        metrics = {
+            "reward/progress": f32(jnp.where(finite, progress, 0.0)),
+            "reward/ligaments": f32(-penalty),
+            "pelvis_x": data.qpos[lay.qpos[1]],
+        }
         stepped = State(data, obs, rew.astype(jnp.float32), done.astype(jnp.float32), metrics, new_info)
         if not self.auto_reset:
             return stepped
         fresh = self.reset(info["key"])
-        fresh_info = {**fresh.info, **{k: new_info[k] for k in ("terminal_obs", "truncation", "nonfinite_actions",
-                                                                 "nonfinite_sim")}}
+        fresh_info = {
+            **fresh.info,
+            **{k: new_info[k] for k in ("terminal_obs", "truncation", "nonfinite_actions", "nonfinite_sim")},
+        }
         pick = lambda a, b: jax.tree.map(lambda x, y: jnp.where(done, x, y), a, b)
         return stepped.replace(
-            pipeline_state=pick(fresh.pipeline_state, data), obs=pick(fresh.obs, obs),
-            info=pick(fresh_info, new_info))
+            pipeline_state=pick(fresh.pipeline_state, data),
+            obs=pick(fresh.obs, obs),
+            info=pick(fresh_info, new_info),
+        )

@@ -34,7 +34,9 @@ class Layout:
     qpos: np.ndarray  # (9,) pelvis tilt, x, y, then LEG_JOINTS
     qvel: np.ndarray  # (9,)
     ligament_dofs: np.ndarray  # (6,) dof of each ligament's coordinate
-    ligament_params: np.ndarray  # (6, 5) K (N m/rad), q_low, q_up (rad), damping (N m s/rad), transition (rad)
+    ligament_params: (
+        np.ndarray
+    )  # (6, 5) K (N m/rad), q_low, q_up (rad), damping (N m s/rad), transition (rad)
     observed_bodies: np.ndarray  # (7,) body ids, OBSERVED_BODIES order
     human_root: int  # pelvis body id: subtree_com[human_root] is the human's centre of mass
     human_bodies: np.ndarray  # ids of the human's bodies (obstacles excluded)
@@ -43,8 +45,14 @@ class Layout:
     obstacle_geoms: np.ndarray  # (n,) geom ids
 
 
-def build(max_obstacles: int = 0, model_path: str | Path | None = None, solver_iterations: int | None = None,
-          ls_iterations: int | None = None, physics: str = "opensim", timestep: float | None = None) -> mujoco.MjModel:
+def build(
+    max_obstacles: int = 0,
+    model_path: str | Path | None = None,
+    solver_iterations: int | None = None,
+    ls_iterations: int | None = None,
+    physics: str = "opensim",
+    timestep: float | None = None,
+) -> mujoco.MjModel:
     """Compile the MJCF (default ``MODEL_PATH``) with ``max_obstacles`` obstacle slots, for ``physics``,
     and optionally other constraint-solver and line-search iteration caps than the MJCF's, and
     another physics timestep (s) than the physics' own (opensim: ``physics.TIMESTEP``; mujoco: the
@@ -65,7 +73,9 @@ def build(max_obstacles: int = 0, model_path: str | Path | None = None, solver_i
     if not 0 <= max_obstacles <= 20:
         raise ValueError(f"max_obstacles must be in [0, 20] (the 2017 generator's cap), got {max_obstacles}")
     if not Path(model_path).is_file():
-        raise FileNotFoundError(f"no MJCF at {model_path}; install l2r_jax from its repository (pip install -e .)")
+        raise FileNotFoundError(
+            f"no MJCF at {model_path}; install l2r_jax from its repository (pip install -e .)"
+        )
     spec = mujoco.MjSpec.from_file(str(model_path))
     if timestep is None and physics == "opensim":
         timestep = opensim_physics.TIMESTEP
@@ -74,19 +84,30 @@ def build(max_obstacles: int = 0, model_path: str | Path | None = None, solver_i
         for equality in spec.equalities:  # the converter's knee coupling: time constant 2 physics steps
             equality.solref = [2 * timestep, equality.solref[1]]
     for i in range(max_obstacles):
-        body = spec.worldbody.add_body(name=f"obstacle_{i}", mocap=True,
-                                       pos=[PARKED_OBSTACLE[0], PARKED_OBSTACLE[1], 0.0])
+        body = spec.worldbody.add_body(
+            name=f"obstacle_{i}", mocap=True, pos=[PARKED_OBSTACLE[0], PARKED_OBSTACLE[1], 0.0]
+        )
         body.mass = OBSTACLE_MASS
         body.inertia = [1e-8, 1e-8, 1e-8]
         body.explicitinertial = True
-        body.add_geom(name=f"obstacle_{i}", type=mujoco.mjtGeom.mjGEOM_SPHERE,
-                      size=[OBSTACLE_RADIUS_2017, 0, 0], rgba=[0.6, 0.4, 0.2, 1],
-                      contype=0, conaffinity=0)
+        body.add_geom(
+            name=f"obstacle_{i}",
+            type=mujoco.mjtGeom.mjGEOM_SPHERE,
+            size=[OBSTACLE_RADIUS_2017, 0, 0],
+            rgba=[0.6, 0.4, 0.2, 1],
+            contype=0,
+            conaffinity=0,
+        )
         for foot in FOOT_SPHERES if physics == "mujoco" else ():
             # OpenSim's Hunt-Crossley obstacle (stiffness 1e7) is far stiffer than the feet:
             # the stiffest soft contact that stays stable at this timestep.
-            spec.add_pair(name=f"obstacle_{i}-{foot}", geomname1=f"obstacle_{i}", geomname2=foot,
-                          condim=1, solref=[2 * spec.option.timestep, 1.0])
+            spec.add_pair(
+                name=f"obstacle_{i}-{foot}",
+                geomname1=f"obstacle_{i}",
+                geomname2=foot,
+                condim=1,
+                solref=[2 * spec.option.timestep, 1.0],
+            )
     if physics == "opensim":
         for element in (*spec.actuators, *spec.tendons, *spec.pairs):
             spec.delete(element)
@@ -101,7 +122,9 @@ def build(max_obstacles: int = 0, model_path: str | Path | None = None, solver_i
     return m
 
 
-def at_rest(m: mujoco.MjModel, d: mujoco.MjData | None = None, *, userdata=None, mocap_pos=None) -> mujoco.MjData:
+def at_rest(
+    m: mujoco.MjModel, d: mujoco.MjData | None = None, *, userdata=None, mocap_pos=None
+) -> mujoco.MjData:
     """``d`` (a new MjData if None) at the start of an episode: keyframe 0 (the 2017 initial pose,
     zero velocity), then ``userdata`` (the OpenSim-like physics' muscle state) and ``mocap_pos``
     ((nmocap, 3) m: the obstacles) where given, forward-computed (positions, contacts, forces)."""
@@ -133,7 +156,11 @@ def layout(m: mujoco.MjModel) -> Layout:
         raise ValueError(f"actuators must be {MUSCLE_NAMES} in this order, got {names}")
     ligament_joints = [jid(n) for n in LEG_JOINTS]
     params = [custom_numeric(m, f"ligament:{n}") for n in LEG_JOINTS]
-    obstacles = [i for i in range(m.nbody) if (mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_BODY, i) or "").startswith("obstacle_")]
+    obstacles = [
+        i
+        for i in range(m.nbody)
+        if (mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_BODY, i) or "").startswith("obstacle_")
+    ]
     root = bid("pelvis")
     return Layout(
         qpos=m.jnt_qposadr[joints].copy(),
@@ -225,7 +252,9 @@ def com_velocity(xp, cvel, xipos, root_com, body_mass):
     return (body_mass[:, None] * v).sum(axis=0) / body_mass.sum()
 
 
-def control_step(m: mujoco.MjModel, d: mujoco.MjData, ligaments: LigamentReader, ctrl, n_substeps: int) -> None:
+def control_step(
+    m: mujoco.MjModel, d: mujoco.MjData, ligaments: LigamentReader, ctrl, n_substeps: int
+) -> None:
     """C MuJoCo twin of ``RunEnv``'s physics: ``n_substeps`` steps with ligament torques
     (``LigamentReader(layout(m))``), then positions, centre of mass and its velocity refreshed
     for the observation (in place)."""
@@ -253,24 +282,47 @@ class OpenSimStepper:
     def sphere_jacobians(self, d: mujoco.MjData) -> np.ndarray:
         """(4, 3, nv) rows x, y, omega_z of each foot sphere's body Jacobian at its centre."""
         phys = self.physics
-        return opensim_physics.sphere_jacobians(np, phys, d.cdof, d.subtree_com[phys.root_body],
-                                                d.geom_xpos[phys.sphere_geoms])
+        return opensim_physics.sphere_jacobians(
+            np, phys, d.cdof, d.subtree_com[phys.root_body], d.geom_xpos[phys.sphere_geoms]
+        )
 
     def ground_forces(self, d: mujoco.MjData) -> np.ndarray:
         """(4,) vertical ground force on each foot sphere (N, FOOT_SPHERES order) at ``d``'s
         positions and velocities (kinematics computed)."""
         phys = self.physics
-        return contact.ground_contacts(np, phys.ground, d.geom_xpos[phys.sphere_geoms], phys.sphere_radius,
-                                       self.sphere_jacobians(d), d.qvel, opensim_physics.FOOT_SETS)[3]
+        return contact.ground_contacts(
+            np,
+            phys.ground,
+            d.geom_xpos[phys.sphere_geoms],
+            phys.sphere_radius,
+            self.sphere_jacobians(d),
+            d.qvel,
+            opensim_physics.FOOT_SETS,
+        )[3]
 
-    def step(self, datas: list[mujoco.MjData], excitation, n_substeps: int, strength_scale, obstacles=None,
-             obstacle_radius=None) -> None:
+    def step(
+        self,
+        datas: list[mujoco.MjData],
+        excitation,
+        n_substeps: int,
+        strength_scale,
+        obstacles=None,
+        obstacle_radius=None,
+    ) -> None:
         """``n_substeps`` physics steps of each env of ``datas`` (B) with its ``excitation`` (B, 18) in
         [0, 1], strength_scale (B, 18), obstacles (B, k, 2) centres and (B, k) radii that collide, or
         None; then positions, centre of mass and its velocity refreshed for the observation."""
-        with np.errstate(all="ignore"):  # a state gone bad ends its episode (the env checks), silently as in C
-            self._step(datas, np.asarray(excitation), n_substeps, np.asarray(strength_scale), obstacles,
-                       obstacle_radius)
+        with np.errstate(
+            all="ignore"
+        ):  # a state gone bad ends its episode (the env checks), silently as in C
+            self._step(
+                datas,
+                np.asarray(excitation),
+                n_substeps,
+                np.asarray(strength_scale),
+                obstacles,
+                obstacle_radius,
+            )
         for d in datas:
             mujoco.mj_kinematics(self.m, d)
             mujoco.mj_comPos(self.m, d)
@@ -280,19 +332,26 @@ class OpenSimStepper:
         m, phys, lay = self.m, self.physics, self.layout
         leg_q, leg_v, geoms, root = phys.leg_qpos, phys.leg_dofs, phys.sphere_geoms, phys.root_body
         n, nv = len(datas), m.nv
-        qpos, qvel, userdata = (np.stack([getattr(d, name) for d in datas]) for name in ("qpos", "qvel", "userdata"))
+        qpos, qvel, userdata = (
+            np.stack([getattr(d, name) for d in datas]) for name in ("qpos", "qvel", "userdata")
+        )
         qacc, centres = np.zeros((n, nv)), np.zeros((n, len(geoms), 3))
         cdof, root_com, mass = np.zeros((n, nv, 6)), np.zeros((n, 3)), np.zeros((n, nv, nv))
-        for _ in range(n_substeps):  # the batch arrays hold the state; MuJoCo's data gets what its stages read
+        for _ in range(
+            n_substeps
+        ):  # the batch arrays hold the state; MuJoCo's data gets what its stages read
             for i, d in enumerate(datas):
                 mujoco.mj_fwdPosition(m, d)
                 mujoco.mj_fwdVelocity(m, d)
                 centres[i], cdof[i], root_com[i] = d.geom_xpos[geoms], d.cdof, d.subtree_com[root]
             jac = opensim_physics.sphere_jacobians(np, phys, cdof, root_com, centres)
             q, qd = qpos[:, leg_q], qvel[:, leg_v]
-            userdata, leg_force = opensim_physics.muscle_step(np, phys, excitation, userdata, q, qd, strength_scale)
-            force, damping, stiffness = opensim_physics.contact_forces(np, phys, centres, jac, qvel, obstacles,
-                                                                       obstacle_radius)
+            userdata, leg_force = opensim_physics.muscle_step(
+                np, phys, excitation, userdata, q, qd, strength_scale
+            )
+            force, damping, stiffness = opensim_physics.contact_forces(
+                np, phys, centres, jac, qvel, obstacles, obstacle_radius
+            )
             force[:, leg_v] += leg_force + ligament_torques(np, q, qd, lay.ligament_params)
             for i, d in enumerate(datas):
                 d.qfrc_applied[:] = force[i]
@@ -319,8 +378,9 @@ def _integrate(h, mass, damping, stiffness, qacc, qpos, qvel):
         out = [np.full_like(qpos, np.nan), np.full_like(qvel, np.nan)]
         for i in range(len(qpos)):
             try:
-                out[0][i], out[1][i] = opensim_physics.integrate(np, h, mass[i], damping[i], stiffness[i], qacc[i],
-                                                                 qpos[i], qvel[i])
+                out[0][i], out[1][i] = opensim_physics.integrate(
+                    np, h, mass[i], damping[i], stiffness[i], qacc[i], qpos[i], qvel[i]
+                )
             except np.linalg.LinAlgError:
                 pass
         return tuple(out)

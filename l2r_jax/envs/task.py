@@ -90,7 +90,9 @@ class EnvConfig:
         if config is None:
             return cls()
         if not isinstance(config, cls):
-            raise TypeError(f"config must be an EnvConfig or None, got {config!r} (settings go as keywords: obs=...)")
+            raise TypeError(
+                f"config must be an EnvConfig or None, got {config!r} (settings go as keywords: obs=...)"
+            )
         return config
 
     @classmethod
@@ -136,14 +138,26 @@ def observation(xp, qpos, qvel, xpos, com, com_vel, course_obstacles, course_act
     ahead = course_active & (x + r >= pelvis_x)
     if course_obstacles.shape[0]:
         first = xp.argmax(ahead)  # obstacles are x-sorted: the first one ahead
-        nxt = xp.where(xp.any(ahead), xp.stack([x[first] - pelvis_x, y[first], r[first]]),
-                       xp.asarray(NO_OBSTACLE, dtype=qpos.dtype))
+        nxt = xp.where(
+            xp.any(ahead),
+            xp.stack([x[first] - pelvis_x, y[first], r[first]]),
+            xp.asarray(NO_OBSTACLE, dtype=qpos.dtype),
+        )
     else:
         nxt = xp.asarray(NO_OBSTACLE, dtype=qpos.dtype)
-    return xp.concatenate([
-        q[:3], qd[:3], q[3:], qd[3:], com[:2], com_vel[:2], bodies,
-        xp.asarray(strength, dtype=qpos.dtype), nxt,
-    ]).astype(qpos.dtype)
+    return xp.concatenate(
+        [
+            q[:3],
+            qd[:3],
+            q[3:],
+            qd[3:],
+            com[:2],
+            com_vel[:2],
+            bodies,
+            xp.asarray(strength, dtype=qpos.dtype),
+            nxt,
+        ]
+    ).astype(qpos.dtype)
 
 
 def episode_end(xp, pelvis_y, steps, max_episode_steps, finite):

@@ -41,25 +41,45 @@ from l2r_jax.names import MUSCLE_NAMES
 N_OBSTACLES_AHEAD = 3
 _SPEEDS = tuple(f"{n}_speed" for n in PELVIS + LEG_JOINTS)
 RAW41_NAMES = (
-    "pelvis_tilt", "pelvis_tx", "pelvis_ty", *_SPEEDS[:3], *LEG_JOINTS, *_SPEEDS[3:],
-    "com_x", "com_y", "com_vx", "com_vy", *(f"{b}_{c}" for b in OBSERVED_BODIES for c in "xy"),
-    "strength_l", "strength_r", "obstacle_x", "obstacle_y", "obstacle_radius",
+    "pelvis_tilt",
+    "pelvis_tx",
+    "pelvis_ty",
+    *_SPEEDS[:3],
+    *LEG_JOINTS,
+    *_SPEEDS[3:],
+    "com_x",
+    "com_y",
+    "com_vx",
+    "com_vy",
+    *(f"{b}_{c}" for b in OBSERVED_BODIES for c in "xy"),
+    "strength_l",
+    "strength_r",
+    "obstacle_x",
+    "obstacle_y",
+    "obstacle_radius",
 )
 _INDEX = {n: i for i, n in enumerate(RAW41_NAMES)}
 _MOVING = tuple(b for b in OBSERVED_BODIES if b != "pelvis")  # bodies given a velocity
-_KEPT = [n for n in RAW41_NAMES[:_INDEX["strength_l"]] if n not in ("pelvis_tx", "pelvis_x")]
+_KEPT = [n for n in RAW41_NAMES[: _INDEX["strength_l"]] if n not in ("pelvis_tx", "pelvis_x")]
 _RELATIVE = ("com_x",) + tuple(f"{b}_x" for b in _MOVING)  # x made relative to the pelvis
 KEPT_INDEX = np.array([_INDEX[n] for n in _KEPT])  # (34,) raw indices of transformed57 0:34
 RELATIVE_MASK = np.isin(np.arange(OBS_SIZE), [_INDEX[n] for n in _RELATIVE])  # (41,) raw x to shift
 VELOCITY_INDEX = np.array([_INDEX[f"{b}_{c}"] for b in _MOVING for c in "xy"])  # (12,) raw positions
 TRANSFORMED57_NAMES = (
-    *(f"{n}_rel" if n in _RELATIVE else n for n in _KEPT), *(f"{b}_v{c}" for b in _MOVING for c in "xy"),
-    "strength_l", "strength_r",
+    *(f"{n}_rel" if n in _RELATIVE else n for n in _KEPT),
+    *(f"{b}_v{c}" for b in _MOVING for c in "xy"),
+    "strength_l",
+    "strength_r",
     *(f"obstacle{i}_{c}" for i in range(N_OBSTACLES_AHEAD) for c in ("x_rel", "y", "radius")),
 )
 TRANSFORMED57_SLICES = {  # the blocks of the table above
-    "pelvis": slice(0, 5), "joint_angles": slice(5, 11), "joint_speeds": slice(11, 17), "com": slice(17, 21),
-    "body_positions": slice(21, 34), "body_velocities": slice(34, 46), "strengths": slice(46, 48),
+    "pelvis": slice(0, 5),
+    "joint_angles": slice(5, 11),
+    "joint_speeds": slice(11, 17),
+    "com": slice(17, 21),
+    "body_positions": slice(21, 34),
+    "body_velocities": slice(34, 46),
+    "strengths": slice(46, 48),
     "obstacles": slice(48, 57),
 }
 _STRENGTHS = slice(_INDEX["strength_l"], _INDEX["strength_r"] + 1)
@@ -82,19 +102,31 @@ def transformed_observation(xp, obs, prev_obs, obstacles, active, dt=CONTROL_DT)
     rows = xp.stack([x - pelvis_x, y, r], axis=-1)
     pad = xp.broadcast_to(xp.asarray(NO_OBSTACLE, dtype=obs.dtype), batch + (N_OBSTACLES_AHEAD, 3))
     rows = xp.concatenate([rows.astype(obs.dtype), pad], axis=-2)
-    ahead = xp.concatenate([active & (x + r >= pelvis_x), xp.ones(batch + (N_OBSTACLES_AHEAD,), bool)], axis=-1)
-    first = xp.argsort(xp.where(ahead, 0, 1), axis=-1, stable=True)[..., :N_OBSTACLES_AHEAD]  # slot order = x order
+    ahead = xp.concatenate(
+        [active & (x + r >= pelvis_x), xp.ones(batch + (N_OBSTACLES_AHEAD,), bool)], axis=-1
+    )
+    first = xp.argsort(xp.where(ahead, 0, 1), axis=-1, stable=True)[
+        ..., :N_OBSTACLES_AHEAD
+    ]  # slot order = x order
     nearest = xp.take_along_axis(rows, first[..., None], axis=-2).reshape(batch + (3 * N_OBSTACLES_AHEAD,))
     return xp.concatenate([kept, velocity, obs[..., _STRENGTHS], nearest], axis=-1)
 
 
-def transformed57_one(obs: np.ndarray, prev_obs: np.ndarray, ahead: list, dt: float = CONTROL_DT) -> np.ndarray:
+def transformed57_one(
+    obs: np.ndarray, prev_obs: np.ndarray, ahead: list, dt: float = CONTROL_DT
+) -> np.ndarray:
     """``transformed_observation`` of one (41,) numpy observation in a few numpy calls (the CPU
     runner's, where each call counts; a test checks the two equal): ``ahead``, up to three rows
     [x - pelvis x, y, radius] (m) of the obstacles ahead in x order (``CpuRunEnv.obstacles_ahead``)."""
     rows = ahead[:N_OBSTACLES_AHEAD] + [NO_OBSTACLE] * (N_OBSTACLES_AHEAD - len(ahead))
-    return np.concatenate((np.where(RELATIVE_MASK, obs - obs[1], obs)[KEPT_INDEX],
-                           (obs[VELOCITY_INDEX] - prev_obs[VELOCITY_INDEX]) / dt, obs[_STRENGTHS], np.ravel(rows)))
+    return np.concatenate(
+        (
+            np.where(RELATIVE_MASK, obs - obs[1], obs)[KEPT_INDEX],
+            (obs[VELOCITY_INDEX] - prev_obs[VELOCITY_INDEX]) / dt,
+            obs[_STRENGTHS],
+            np.ravel(rows),
+        )
+    )
 
 
 def _mirror_name(name: str) -> str:
@@ -106,8 +138,10 @@ def _mirror_permutation(names) -> np.ndarray:
     return np.array([index[_mirror_name(n)] for n in names])
 
 
-MIRROR_PERMUTATIONS = {"raw41": _mirror_permutation(RAW41_NAMES),
-                       "transformed57": _mirror_permutation(TRANSFORMED57_NAMES)}
+MIRROR_PERMUTATIONS = {
+    "raw41": _mirror_permutation(RAW41_NAMES),
+    "transformed57": _mirror_permutation(TRANSFORMED57_NAMES),
+}
 MIRROR_ACTION = _mirror_permutation(MUSCLE_NAMES)  # (18,) the 9 right and 9 left muscles swapped
 
 

@@ -94,7 +94,9 @@ class ConvertConfig:
     mu: float = 0.8  # foot-ground friction (static = dynamic in the file)
     contact_dampratio: float = 1.0  # foot-ground damping ratio of the MuJoCo soft contact
     grid_points: int = 15  # per joint, for path fitting and error measurement
-    path_degree: int = 12  # OpenSim-like physics: total degree of the path polynomials (l2r_jax.physics.paths)
+    path_degree: int = (
+        12  # OpenSim-like physics: total degree of the path polynomials (l2r_jax.physics.paths)
+    )
 
 
 def _deg(x):
@@ -120,8 +122,9 @@ def pose_grid(model: osim.OsimModel, coords: list[str], n: int) -> dict[str, np.
     points' switches (range ends; 45 deg, the middle of the hip's range), where a
     finite-difference moment arm would straddle the switch and mean nothing."""
     ranges = joint_ranges(model)
-    axes = np.meshgrid(*(np.linspace(lo + 1.23e-3, hi - 2.71e-3, n) for lo, hi in (ranges[c] for c in coords)),
-                       indexing="ij")
+    axes = np.meshgrid(
+        *(np.linspace(lo + 1.23e-3, hi - 2.71e-3, n) for lo, hi in (ranges[c] for c in coords)), indexing="ij"
+    )
     return {c: a.ravel() for c, a in zip(coords, axes)}
 
 
@@ -131,7 +134,9 @@ def moment_arms(model, muscle, q, coords, h=1e-6):
     for c in coords:
         up, down = dict(q), dict(q)
         up[c], down[c] = q[c] + h, q[c] - h
-        out.append(-(_tendon_target_length(model, muscle, up) - _tendon_target_length(model, muscle, down)) / (2 * h))
+        out.append(
+            -(_tendon_target_length(model, muscle, up) - _tendon_target_length(model, muscle, down)) / (2 * h)
+        )
     return np.stack(out)
 
 
@@ -167,20 +172,24 @@ def fit_path(model: osim.OsimModel, muscle: osim.Muscle, n: int):
 
         x = np.concatenate([points[i].location[:2] for i in free]) if free else np.zeros(0)
         if free:
+
             def residual(x):
                 c = candidate(x)
                 arm_err = (moment_arms(model, c, q, coords) - arm_ref) / peak
                 len_err = (_tendon_target_length(model, c, q) - length_ref) / 0.05  # 5 cm ~ one peak error
                 return np.concatenate([arm_err.ravel(), len_err])
+
             x = least_squares(residual, x).x
         fitted = candidate(x)
         arm_rms = np.sqrt(((moment_arms(model, fitted, q, coords) - arm_ref) ** 2).mean(axis=1)) / peak[:, 0]
         score = float(arm_rms.sum())
         if best is None or score < best[0]:
             best = (score, fitted, keep)
-    return best[1], {"kept_conditional": [muscle.path[i].name for i, k in zip(conditional, best[2]) if k],
-                     "dropped_conditional": [muscle.path[i].name for i, k in zip(conditional, best[2]) if not k],
-                     "moving_replaced": [p.name for p in muscle.path if p.moving is not None]}
+    return best[1], {
+        "kept_conditional": [muscle.path[i].name for i, k in zip(conditional, best[2]) if k],
+        "dropped_conditional": [muscle.path[i].name for i, k in zip(conditional, best[2]) if not k],
+        "moving_replaced": [p.name for p in muscle.path if p.moving is not None],
+    }
 
 
 @dataclasses.dataclass(frozen=True)
@@ -213,7 +222,9 @@ class Cylinder:
     side: float  # rad, as in Wrap
 
     def side_site(self) -> np.ndarray:
-        return self.pos + (self.radius + SIDE_SITE_GAP) * np.array([np.cos(self.side), np.sin(self.side), 0.0])
+        return self.pos + (self.radius + SIDE_SITE_GAP) * np.array(
+            [np.cos(self.side), np.sin(self.side), 0.0]
+        )
 
 
 def site_name(muscle_name: str, point: osim.PathPoint) -> str:
@@ -226,8 +237,11 @@ def wrapped_path(muscle_name: str, fitted: osim.Muscle, original: osim.Muscle, w
     order = {p.name: i for i, p in enumerate(original.path)}
     point = next(p for p in original.path if p.name.split("-")[-1] == wrap.point)
     cyl = Cylinder(f"{muscle_name}-wrap", point.body, point.location.copy(), 0.03, wrap.side)
-    return ([p for p in fitted.path if order[p.name] < order[point.name]] + [cyl]
-            + [p for p in fitted.path if order[p.name] > order[point.name]])
+    return (
+        [p for p in fitted.path if order[p.name] < order[point.name]]
+        + [cyl]
+        + [p for p in fitted.path if order[p.name] > order[point.name]]
+    )
 
 
 def fit_wrap(model: osim.OsimModel, m, muscle: osim.Muscle, cyl: Cylinder, refit: list[str], n: int):
@@ -259,7 +273,7 @@ def fit_wrap(model: osim.OsimModel, m, muscle: osim.Muscle, cyl: Cylinder, refit
         c = candidate(x)
         m.geom_pos[geom], m.geom_size[geom, 0], m.site_pos[side] = c.pos, c.radius, c.side_site()
         for j, i in enumerate(sites):
-            m.site_pos[i, :2] = x[3 + 2 * j: 5 + 2 * j]
+            m.site_pos[i, :2] = x[3 + 2 * j : 5 + 2 * j]
         lengths = mujoco_path_lengths(m, poses)[:, tendon].reshape(len(shifted), -1)
         arms = np.stack([-(lengths[1 + 2 * i] - lengths[2 + 2 * i]) / (2 * h) for i in range(len(coords))])
         return lengths[0], arms
@@ -269,8 +283,12 @@ def fit_wrap(model: osim.OsimModel, m, muscle: osim.Muscle, cyl: Cylinder, refit
         change = (lengths - lengths.mean()) - (length_ref - length_ref.mean())  # offset: fit_muscle
         return np.concatenate([((arms - arm_ref) / peak).ravel(), change / 0.05])  # weight as in fit_path
 
-    starts = [start + [dx, dy, r - start[2], *np.zeros(2 * len(sites))]
-              for dx in (-0.02, 0.0, 0.02) for dy in (-0.02, 0.0, 0.02) for r in (0.015, 0.03, 0.05)]
+    starts = [
+        start + [dx, dy, r - start[2], *np.zeros(2 * len(sites))]
+        for dx in (-0.02, 0.0, 0.02)
+        for dy in (-0.02, 0.0, 0.02)
+        for r in (0.015, 0.03, 0.05)
+    ]
     x0 = min(starts, key=lambda x: float(np.sum(residual(x) ** 2)))
     reach = np.concatenate([[0.05, 0.05], [0.0], np.full(2 * len(sites), 0.03)])  # m, from the start
     lower, upper = start - reach, start + reach
@@ -278,7 +296,10 @@ def fit_wrap(model: osim.OsimModel, m, muscle: osim.Muscle, cyl: Cylinder, refit
     x = least_squares(residual, np.clip(x0, lower, upper), bounds=(lower, upper), diff_step=1e-3).x
     _, arms = evaluate(x)
     rms = np.sqrt(((arms - arm_ref) ** 2).mean(axis=1)) / peak[:, 0]
-    located = {s: np.array([*x[3 + 2 * j: 5 + 2 * j], m.site_pos[i, 2]]) for j, (s, i) in enumerate(zip(refit, sites))}
+    located = {
+        s: np.array([*x[3 + 2 * j : 5 + 2 * j], m.site_pos[i, 2]])
+        for j, (s, i) in enumerate(zip(refit, sites))
+    }
     return candidate(x), located, dict(zip(coords, map(float, rms)))
 
 
@@ -321,11 +342,13 @@ def fit_muscle(muscle: osim.Muscle, reached: tuple[float, float], offset: float 
     l_opt, l0 = affine_map(muscle)
     l_opt -= offset
     x0 = [l_opt, l0, 0.3, 1.7, 1.0]
-    fit = least_squares(lambda x: (model(x) - target).ravel(), x0,
-                        bounds=([l_opt - 0.5 * l0, 0.3 * l0, 0.0, 1.1, 0.01],
-                                [l_opt + 0.5 * l0, 5.0 * l0, 0.95, 3.0, 20.0]))
+    fit = least_squares(
+        lambda x: (model(x) - target).ravel(),
+        x0,
+        bounds=([l_opt - 0.5 * l0, 0.3 * l0, 0.0, 1.1, 0.01], [l_opt + 0.5 * l0, 5.0 * l0, 0.95, 3.0, 20.0]),
+    )
     err = model(fit.x) - target
-    rms = {f"rms_a{a:g}": float(np.sqrt(np.mean(e ** 2))) for a, e in zip(FIT_ACTIVATIONS, err)}
+    rms = {f"rms_a{a:g}": float(np.sqrt(np.mean(e**2))) for a, e in zip(FIT_ACTIVATIONS, err)}
     return fit.x, {"fitted_length_range_m": [float(length[0]), float(length[-1])], **rms}
 
 
@@ -339,14 +362,19 @@ def mujoco_path_lengths(m, coords: dict[str, np.ndarray]) -> np.ndarray:
     d = mujoco.MjData(m)
     n = len(next(iter(coords.values())))
     out = np.zeros((n, m.ntendon))
-    slides = [(m.jnt_qposadr[m.eq_obj1id[e]], m.jnt_qposadr[m.eq_obj2id[e]], m.eq_data[e, :5])
-              for e in range(m.neq) if m.eq_type[e] == mujoco.mjtEq.mjEQ_JOINT]
+    slides = [
+        (m.jnt_qposadr[m.eq_obj1id[e]], m.jnt_qposadr[m.eq_obj2id[e]], m.eq_data[e, :5])
+        for e in range(m.neq)
+        if m.eq_type[e] == mujoco.mjtEq.mjEQ_JOINT
+    ]
     for i in range(n):
         mujoco.mj_resetDataKeyframe(m, d, 0)
         for name, values in coords.items():
             d.joint(name).qpos[0] = values[i]
         for slide, knee, poly in slides:
-            d.qpos[slide] = m.qpos0[slide] + np.polynomial.polynomial.polyval(d.qpos[knee] - m.qpos0[knee], poly)
+            d.qpos[slide] = m.qpos0[slide] + np.polynomial.polynomial.polyval(
+                d.qpos[knee] - m.qpos0[knee], poly
+            )
         mujoco.mj_fwdPosition(m, d)
         out[i] = d.ten_length
     return out
@@ -376,10 +404,16 @@ def measure_paths(model: osim.OsimModel, m, n: int = 15, h: float = 1e-5):
             arm = -(mujoco_path_lengths(m, up)[:, tendon] - mujoco_path_lengths(m, down)[:, tendon]) / (2 * h)
             peak = np.abs(arms_ref[i]).max()
             err = arm - arms_ref[i]
-            arms[c] = {"rms_rel": float(np.sqrt(np.mean(err ** 2)) / peak),
-                       "max_rel": float(np.abs(err).max() / peak), "peak_m": float(peak)}
-        out[mus.name] = {"length_max_error_m": float(np.abs(length_err).max()),
-                         "length_change_max_error_m": float(np.abs(change_err).max()), "moment_arm": arms}
+            arms[c] = {
+                "rms_rel": float(np.sqrt(np.mean(err**2)) / peak),
+                "max_rel": float(np.abs(err).max() / peak),
+                "peak_m": float(peak),
+            }
+        out[mus.name] = {
+            "length_max_error_m": float(np.abs(length_err).max()),
+            "length_change_max_error_m": float(np.abs(change_err).max()),
+            "moment_arm": arms,
+        }
     return out
 
 
@@ -402,9 +436,11 @@ def _body_xml(model, body, children, knee_fits, extras, defaults, indent):
     if body.joint_type == "PlanarJoint":
         tilt, tx, ty = body.coordinates
         pos[1] += ty.default
-        joints = [f'<joint name="{tx.name}" type="slide" axis="1 0 0"/>',
-                  f'<joint name="{ty.name}" type="slide" axis="0 1 0" ref="{ty.default:.9g}"/>',
-                  f'<joint name="{tilt.name}" type="hinge" axis="0 0 1"/>']
+        joints = [
+            f'<joint name="{tx.name}" type="slide" axis="1 0 0"/>',
+            f'<joint name="{ty.name}" type="slide" axis="0 1 0" ref="{ty.default:.9g}"/>',
+            f'<joint name="{tilt.name}" type="hinge" axis="0 0 1"/>',
+        ]
         defaults += [tx.default, ty.default, tilt.default]
     elif body.joint_type in ("PinJoint", "CustomJoint"):
         (c,) = body.coordinates
@@ -414,12 +450,17 @@ def _body_xml(model, body, children, knee_fits, extras, defaults, indent):
             if body.joint_type == "CustomJoint":
                 (cx, _), (cy, _) = knee_fits[c.name]
                 pos[:2] += [cx[0], cy[0]]
-                defaults += [np.polynomial.polynomial.polyval(c.default, cx),
-                             np.polynomial.polynomial.polyval(c.default, cy)]
+                defaults += [
+                    np.polynomial.polynomial.polyval(c.default, cx),
+                    np.polynomial.polynomial.polyval(c.default, cy),
+                ]
                 joints += [
                     f'<joint name="{c.name}_tx" type="slide" axis="1 0 0" ref="{cx[0]:.9g}"/>',
-                    f'<joint name="{c.name}_ty" type="slide" axis="0 1 0" ref="{cy[0]:.9g}"/>']
-            joints.append(f'<joint name="{c.name}" type="hinge" axis="0 0 1" range="{_f(c.range)}" limited="false"/>')
+                    f'<joint name="{c.name}_ty" type="slide" axis="0 1 0" ref="{cy[0]:.9g}"/>',
+                ]
+            joints.append(
+                f'<joint name="{c.name}" type="hinge" axis="0 0 1" range="{_f(c.range)}" limited="false"/>'
+            )
             defaults.append(c.default)
     lines.append(f'{pad}<body name="{body.name}" pos="{_f(pos)}"{attrs}>')
     for j in joints:
@@ -433,7 +474,9 @@ def _body_xml(model, body, children, knee_fits, extras, defaults, indent):
         lines.append(f'{pad}  <geom class="bone" type="sphere" size="0.1" pos="0 0.05 0"/>')
     for s in model.contact_spheres:
         if s.body == body.name:
-            lines.append(f'{pad}  <geom name="{s.name}" class="foot" pos="{_f(s.location)}" size="{s.radius:.9g}"/>')
+            lines.append(
+                f'{pad}  <geom name="{s.name}" class="foot" pos="{_f(s.location)}" size="{s.radius:.9g}"/>'
+            )
     lines += [f"{pad}  {line}" for line in extras.get(body.name, [])]
     for child in children.get(body.name, []):
         lines += _body_xml(model, child, children, knee_fits, extras, defaults, indent + 2)
@@ -457,8 +500,10 @@ def build_mjcf(model: osim.OsimModel, cfg: ConvertConfig, contact_stiffness: flo
             fx, fy = (fit_polynomial(s, lo, hi) for s in b.translation_splines)
             knee_fits[c.name] = (fx, fy)
             q = np.linspace(lo, hi, 400)
-            err = np.hypot(np.polynomial.polynomial.polyval(q, fx[0]) - b.translation_splines[0](q),
-                           np.polynomial.polynomial.polyval(q, fy[0]) - b.translation_splines[1](q))
+            err = np.hypot(
+                np.polynomial.polynomial.polyval(q, fx[0]) - b.translation_splines[0](q),
+                np.polynomial.polynomial.polyval(q, fy[0]) - b.translation_splines[1](q),
+            )
             report["knee"][c.name] = {"max_centre_error_m": float(err.max()), "range_rad": [lo, hi]}
 
     paths = {}
@@ -477,10 +522,19 @@ def build_mjcf(model: osim.OsimModel, cfg: ConvertConfig, contact_stiffness: flo
             if isinstance(cyl, Cylinder):
                 refit = [f"{name}-{p}" for p in WRAPS[name.rsplit("_", 1)[0]].refit]
                 path[j], located, rms = fit_wrap(model, m, muscles[name], cyl, refit, cfg.grid_points)
-                path[:] = [dataclasses.replace(p, location=located.get(site_name(name, p), p.location))
-                           if isinstance(p, osim.PathPoint) else p for p in path]
-                report["muscles"][name]["wrap"] = {"cylinder": cyl.name, "body": cyl.body, "radius_m": path[j].radius,
-                                                   "refit": refit, "moment_arm_rms_rel": rms}
+                path[:] = [
+                    dataclasses.replace(p, location=located.get(site_name(name, p), p.location))
+                    if isinstance(p, osim.PathPoint)
+                    else p
+                    for p in path
+                ]
+                report["muscles"][name]["wrap"] = {
+                    "cylinder": cyl.name,
+                    "body": cyl.body,
+                    "radius_m": path[j].radius,
+                    "refit": refit,
+                    "moment_arm_rms_rel": rms,
+                }
 
     actuators = []
     tendon_ids = {n: mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_TENDON, n) for n in MUSCLE_NAMES}
@@ -497,9 +551,11 @@ def build_mjcf(model: osim.OsimModel, cfg: ConvertConfig, contact_stiffness: flo
             f'force="{mus.max_isometric_force * np.cos(mus.pennation_angle):.9g}" '
             f'lengthrange="{_f(lr)}" range="{_f(norm)}" lmin="{lmin:.6g}" lmax="{lmax:.6g}" '
             f'vmax="{mus.max_contraction_velocity:.9g}" fpmax="{fpmax:.6g}" fvmax="{mus.flen:.9g}" '
-            f'timeconst="{mus.activation_time_constant:.9g} {mus.deactivation_time_constant:.9g}"/>')
-        report["muscles"][name].update(curve_fit, length_offset_m=offset, L_opt=l_opt, L0=l0, lmin=lmin,
-                                       lmax=lmax, fpmax=fpmax)
+            f'timeconst="{mus.activation_time_constant:.9g} {mus.deactivation_time_constant:.9g}"/>'
+        )
+        report["muscles"][name].update(
+            curve_fit, length_offset_m=offset, L_opt=l_opt, L0=l0, lmin=lmin, lmax=lmax, fpmax=fpmax
+        )
     custom = opensim_physics_custom(model, cfg, report)
     return _assemble(model, cfg, contact_stiffness, knee_fits, paths, actuators, custom), report
 
@@ -514,25 +570,56 @@ def opensim_physics_custom(model: osim.OsimModel, cfg: ConvertConfig, report) ->
     lines = []
     for name in MUSCLE_NAMES:
         mus = muscles[name]
-        lines.append(f'<numeric name="muscle:{name}" data="{_f([getattr(mus, k) for k in thelen.PARAMETERS])}"/>')
+        lines.append(
+            f'<numeric name="muscle:{name}" data="{_f([getattr(mus, k) for k in thelen.PARAMETERS])}"/>'
+        )
         path = pathfit.fit_muscle_path(model, mus, cfg.path_degree)
-        lines += [f'<text name="path_coordinates:{name}" data="{" ".join(path.coordinates)}"/>',
-                  f'<text name="path_switch:{name}" data="{path.switch or NO_SWITCH}"/>',
-                  *(f'<numeric name="path:{name}{f":{k - 1}" if k else ""}" data="{_f(data)}"/>'
-                    for k, data in enumerate(path.numerics()))]
-        report["muscles"][name]["polynomial_path"] = {"coordinates": list(path.coordinates), "switch": path.switch,
-                                                      "breaks_rad": path.breaks.tolist()}
+        lines += [
+            f'<text name="path_coordinates:{name}" data="{" ".join(path.coordinates)}"/>',
+            f'<text name="path_switch:{name}" data="{path.switch or NO_SWITCH}"/>',
+            *(
+                f'<numeric name="path:{name}{f":{k - 1}" if k else ""}" data="{_f(data)}"/>'
+                for k, data in enumerate(path.numerics())
+            ),
+        ]
+        report["muscles"][name]["polynomial_path"] = {
+            "coordinates": list(path.coordinates),
+            "switch": path.switch,
+            "breaks_rad": path.breaks.tolist(),
+        }
     feet = {f.name: f for f in model.contact_forces}
     (first, *others) = [feet[n] for n in sorted(feet)]
     for f in others:
-        if (f.stiffness, f.dissipation, f.static_friction, f.dynamic_friction, f.viscous_friction,
-                f.transition_velocity) != (first.stiffness, first.dissipation, first.static_friction,
-                                           first.dynamic_friction, first.viscous_friction, first.transition_velocity):
-            raise ValueError(f"foot contact forces {first.name} and {f.name} differ; one foot material is supported")
-    foot = [first.stiffness, first.dissipation, first.static_friction, first.dynamic_friction,
-            first.viscous_friction, first.transition_velocity]
-    lines += [f'<numeric name="hunt_crossley:foot" data="{_f(foot)}"/>',
-              f'<numeric name="hunt_crossley:obstacle" data="{_f(OBSTACLE_HUNT_CROSSLEY)}"/>']
+        if (
+            f.stiffness,
+            f.dissipation,
+            f.static_friction,
+            f.dynamic_friction,
+            f.viscous_friction,
+            f.transition_velocity,
+        ) != (
+            first.stiffness,
+            first.dissipation,
+            first.static_friction,
+            first.dynamic_friction,
+            first.viscous_friction,
+            first.transition_velocity,
+        ):
+            raise ValueError(
+                f"foot contact forces {first.name} and {f.name} differ; one foot material is supported"
+            )
+    foot = [
+        first.stiffness,
+        first.dissipation,
+        first.static_friction,
+        first.dynamic_friction,
+        first.viscous_friction,
+        first.transition_velocity,
+    ]
+    lines += [
+        f'<numeric name="hunt_crossley:foot" data="{_f(foot)}"/>',
+        f'<numeric name="hunt_crossley:obstacle" data="{_f(OBSTACLE_HUNT_CROSSLEY)}"/>',
+    ]
     return lines
 
 
@@ -544,12 +631,17 @@ def _assemble(model, cfg, contact_stiffness, knee_fits, paths, actuators, custom
         elements = []
         for e in path:
             if isinstance(e, Cylinder):
-                extras.setdefault(e.body, []).extend([
-                    f'<geom name="{e.name}" class="wrap" pos="{_f(e.pos)}" size="{e.radius:.9g} {WRAP_HALF_LENGTH}"/>',
-                    f'<site name="{e.name}-side" pos="{_f(e.side_site())}"/>'])
+                extras.setdefault(e.body, []).extend(
+                    [
+                        f'<geom name="{e.name}" class="wrap" pos="{_f(e.pos)}" size="{e.radius:.9g} {WRAP_HALF_LENGTH}"/>',
+                        f'<site name="{e.name}-side" pos="{_f(e.side_site())}"/>',
+                    ]
+                )
                 elements.append(f'<geom geom="{e.name}" sidesite="{e.name}-side"/>')
             else:
-                extras.setdefault(e.body, []).append(f'<site name="{site_name(name, e)}" pos="{_f(e.location)}"/>')
+                extras.setdefault(e.body, []).append(
+                    f'<site name="{site_name(name, e)}" pos="{_f(e.location)}"/>'
+                )
                 elements.append(f'<site site="{site_name(name, e)}"/>')
         tendons.append(f'<spatial name="{name}">' + "".join(elements) + "</spatial>")
     children = {}
@@ -567,66 +659,74 @@ def _assemble(model, cfg, contact_stiffness, knee_fits, paths, actuators, custom
             poly = np.concatenate([[0.0], coef[1:]])  # relative to qpos0 = (ref, 0)
             equalities.append(
                 f'<joint name="{cname}_{axis}" joint1="{cname}_{axis}" joint2="{cname}" '
-                f'polycoef="{_f(poly)}" solref="{2 * cfg.timestep:.9g} 1" solimp="0.9999 0.9999 0.001"/>')
-    pairs = [f'<pair name="ground-{s}" geom1="ground" geom2="{s}" condim="3" '
-             f'friction="{cfg.mu:.9g} {cfg.mu:.9g} 0.005 0.0001 0.0001" '
-             f'solref="{-contact_stiffness:.9g} {-2 * cfg.contact_dampratio * np.sqrt(contact_stiffness):.9g}"/>'
-             for s in FOOT_SPHERES]
+                f'polycoef="{_f(poly)}" solref="{2 * cfg.timestep:.9g} 1" solimp="0.9999 0.9999 0.001"/>'
+            )
+    pairs = [
+        f'<pair name="ground-{s}" geom1="ground" geom2="{s}" condim="3" '
+        f'friction="{cfg.mu:.9g} {cfg.mu:.9g} 0.005 0.0001 0.0001" '
+        f'solref="{-contact_stiffness:.9g} {-2 * cfg.contact_dampratio * np.sqrt(contact_stiffness):.9g}"/>'
+        for s in FOOT_SPHERES
+    ]
     ligaments = []
     for lig in model.ligaments:
         if lig.upper_stiffness != lig.lower_stiffness:
             raise ValueError(f"{lig.name}: unequal upper/lower stiffness is not supported")
         k = lig.upper_stiffness * 180 / np.pi
-        values = [k, _deg(lig.lower_limit), _deg(lig.upper_limit), lig.damping * 180 / np.pi,
-                  _deg(lig.transition)]
+        values = [
+            k,
+            _deg(lig.lower_limit),
+            _deg(lig.upper_limit),
+            lig.damping * 180 / np.pi,
+            _deg(lig.transition),
+        ]
         ligaments.append(f'<numeric name="ligament:{lig.coordinate}" data="{_f(values)}"/>')
 
     xml = [
         '<mujoco model="gait9dof18musc">',
         '  <compiler angle="radian" autolimits="true">',
         '    <lengthrange mode="none"/>',
-        '  </compiler>',
+        "  </compiler>",
         f'  <option timestep="{cfg.timestep:.9g}" gravity="{_f(model.gravity)}" integrator="Euler" '
         f'solver="Newton" iterations="{cfg.iterations}" ls_iterations="{cfg.ls_iterations}" cone="pyramidal"/>',
-        '  <custom>',
+        "  <custom>",
         *[f"    {line}" for line in ligaments],
         *[f"    {line}" for line in custom],
-        '  </custom>',
-        '  <default>',
+        "  </custom>",
+        "  <default>",
         '    <geom contype="0" conaffinity="0"/>',
         '    <site size="0.006" rgba="0.8 0.2 0.2 1" group="3"/>',
         '    <tendon width="0.006" rgba="0.8 0.2 0.2 1"/>',
         '    <default class="bone"><geom size="0.035" rgba="0.9 0.85 0.75 1" group="1"/></default>',
         '    <default class="foot"><geom type="sphere" rgba="0.3 0.3 0.8 1" group="2"/></default>',
         '    <default class="wrap"><geom type="cylinder" rgba="0.5 0.6 0.8 0.4" group="3"/></default>',
-        '  </default>',
+        "  </default>",
         '  <visual><global offwidth="1280" offheight="720"/></visual>',
-        '  <asset>',
+        "  <asset>",
         '    <texture name="grid" type="2d" builtin="checker" rgb1="0.2 0.3 0.4" rgb2="0.1 0.2 0.3" width="512" height="512"/>',
         '    <material name="grid" texture="grid" texrepeat="10 10" reflectance="0.1"/>',
-        '  </asset>',
-        '  <worldbody>',
+        "  </asset>",
+        "  <worldbody>",
         '    <light pos="0 5 4" dir="0 -1 -0.6" directional="true"/>',
         '    <geom name="ground" type="plane" zaxis="0 1 0" size="100 2 0.1" material="grid"/>',
         '    <camera name="track" mode="trackcom" pos="0 0.3 3.5" xyaxes="1 0 0 0 1 0"/>',
         *body_lines,
-        '  </worldbody>',
-        '  <contact>',
+        "  </worldbody>",
+        "  <contact>",
         *[f"    {p}" for p in pairs],
-        '  </contact>',
-        '  <equality>',
+        "  </contact>",
+        "  <equality>",
         *[f"    {e}" for e in equalities],
-        '  </equality>',
-        '  <tendon>',
+        "  </equality>",
+        "  <tendon>",
         *[f"    {t}" for t in tendons],
-        '  </tendon>',
-        '  <actuator>',
+        "  </tendon>",
+        "  <actuator>",
         *[f"    {a}" for a in actuators],
-        '  </actuator>',
-        '  <keyframe>',
+        "  </actuator>",
+        "  <keyframe>",
         f'    <key name="default" qpos="{_f(key_qpos)}"{act}/>',
-        '  </keyframe>',
-        '</mujoco>',
+        "  </keyframe>",
+        "</mujoco>",
     ]
     return "\n".join(xml) + "\n"
 
@@ -640,8 +740,8 @@ def hunt_crossley_default_force(model: osim.OsimModel) -> float:
         r, o = frames[s.body]
         depth = s.radius - (o + r @ s.location)[1]
         if depth > 0:
-            e_eff = hc[s.name].stiffness / 2 ** 1.5  # two equal stiffnesses in series
-            total += 4 / 3 * e_eff * np.sqrt(s.radius) * depth ** 1.5
+            e_eff = hc[s.name].stiffness / 2**1.5  # two equal stiffnesses in series
+            total += 4 / 3 * e_eff * np.sqrt(s.radius) * depth**1.5
     return total
 
 
@@ -679,11 +779,14 @@ def convert(osim_path: str | Path, cfg: ConvertConfig = ConvertConfig()):
     k = float(np.sqrt(lo * hi))
     xml = _rebuild(xml, k, cfg)
     report["contact"] = {
-        "stiffness": k, "hunt_crossley_default_force_N": target,
+        "stiffness": k,
+        "hunt_crossley_default_force_N": target,
         "mujoco_default_force_N": mujoco_default_force(xml),
     }
     header = _header(model, cfg, report)
-    return xml.replace('<mujoco model="gait9dof18musc">', header + '<mujoco model="gait9dof18musc">', 1), report
+    return xml.replace(
+        '<mujoco model="gait9dof18musc">', header + '<mujoco model="gait9dof18musc">', 1
+    ), report
 
 
 def _rebuild(xml: str, k: float, cfg: ConvertConfig) -> str:
@@ -729,9 +832,11 @@ def main(argv=None):
     if args.report:
         Path(args.report).write_text(json.dumps(report, indent=2))
     knee = max(v["max_centre_error_m"] for v in report["knee"].values())
-    print(f"wrote {args.output}: knee centre max error {knee * 1000:.3f} mm, "
-          f"contact force at default pose {report['contact']['mujoco_default_force_N']:.1f} N "
-          f"(Hunt-Crossley {report['contact']['hunt_crossley_default_force_N']:.1f} N)")
+    print(
+        f"wrote {args.output}: knee centre max error {knee * 1000:.3f} mm, "
+        f"contact force at default pose {report['contact']['mujoco_default_force_N']:.1f} N "
+        f"(Hunt-Crossley {report['contact']['hunt_crossley_default_force_N']:.1f} N)"
+    )
 
 
 if __name__ == "__main__":

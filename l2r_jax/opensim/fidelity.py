@@ -43,8 +43,13 @@ from l2r_jax.physics import muscle as thelen
 from l2r_jax.physics import paths as pth
 
 TARGETS = {  # the physics issue's targets (opensim physics); "max" quantities, "rel" per reference
-    "angle_rms_deg_0.3s": 2.0, "angle_rms_deg_1.0s": 5.0, "zero_fall_time_s": 0.03, "zero_fall_x_m": 0.02,
-    "half_peak_height_m": 0.01, "standing_sphere_force_rel": 0.05, "muscle_force_rms_per_fmax": 0.01,
+    "angle_rms_deg_0.3s": 2.0,
+    "angle_rms_deg_1.0s": 5.0,
+    "zero_fall_time_s": 0.03,
+    "zero_fall_x_m": 0.02,
+    "half_peak_height_m": 0.01,
+    "standing_sphere_force_rel": 0.05,
+    "muscle_force_rms_per_fmax": 0.01,
     "muscle_fiber_rms_per_lopt": 0.01,
 }
 REPLAY_SECONDS = 1.5  # every pattern falls in OpenSim within 1.3 s
@@ -88,12 +93,18 @@ def compare_replays(ref: dict, ours: dict) -> dict:
     n = min(len(a), len(b))  # until the first of the two falls
     angles = np.rad2deg(a[:n, ANGLES] - b[:n, ANGLES])
     translation = 100 * (a[:n, 1:3] - b[:n, 1:3])
-    out = {f"angle_rms_deg_{s:.1f}s": float(np.sqrt(np.mean(angles[:min(n, round(s / CONTROL_DT) + 1)] ** 2)))
-           for s in (0.3, 1.0)}
-    return {**out, "pelvis_xy_rms_cm_1.0s": float(np.sqrt(np.mean(translation[:min(n, 101)] ** 2))),
-            "compared_s": (n - 1) * CONTROL_DT,
-            "fall_s": ours["fall_s"], "fall_x_m": float(a[-1, 1]) if ours["fall_s"] else None,
-            "peak_height_m": float(a[:, 2].max())}
+    out = {
+        f"angle_rms_deg_{s:.1f}s": float(np.sqrt(np.mean(angles[: min(n, round(s / CONTROL_DT) + 1)] ** 2)))
+        for s in (0.3, 1.0)
+    }
+    return {
+        **out,
+        "pelvis_xy_rms_cm_1.0s": float(np.sqrt(np.mean(translation[: min(n, 101)] ** 2))),
+        "compared_s": (n - 1) * CONTROL_DT,
+        "fall_s": ours["fall_s"],
+        "fall_x_m": float(a[-1, 1]) if ours["fall_s"] else None,
+        "peak_height_m": float(a[:, 2].max()),
+    }
 
 
 def measure_replays(ref_env, envs: dict) -> tuple[dict, dict]:
@@ -102,8 +113,13 @@ def measure_replays(ref_env, envs: dict) -> tuple[dict, dict]:
     out, traces = {}, {}
     for name, pattern in patterns().items():
         ref = replay(ref_env, pattern, _seed(name), steps)
-        row = {"reference": {"fall_s": ref["fall_s"], "fall_x_m": float(ref["obs"][-1, 1]) if ref["fall_s"] else None,
-                             "peak_height_m": float(ref["obs"][:, 2].max())}}
+        row = {
+            "reference": {
+                "fall_s": ref["fall_s"],
+                "fall_x_m": float(ref["obs"][-1, 1]) if ref["fall_s"] else None,
+                "peak_height_m": float(ref["obs"][:, 2].max()),
+            }
+        }
         traces[name] = {"reference": ref["obs"]}
         for physics, env in envs.items():
             ours = replay(env, pattern, _seed(name), steps)
@@ -116,8 +132,13 @@ def measure_replays(ref_env, envs: dict) -> tuple[dict, dict]:
 def measure_standing(statics, envs: dict) -> dict:
     """Vertical force (N) on each foot sphere at the default pose at rest: OpenSim's and each physics'."""
     ref = statics.standing_contact()
-    out = {"reference": {f"{side}_{part}": float(ref[side]["force"][i]) for side in "rl"
-                         for i, part in enumerate(("heel", "toe"))}}
+    out = {
+        "reference": {
+            f"{side}_{part}": float(ref[side]["force"][i])
+            for side in "rl"
+            for i, part in enumerate(("heel", "toe"))
+        }
+    }
     for physics, env in envs.items():
         env.reset(obstacles=np.zeros((0, 3)))
         if physics == "opensim":
@@ -136,12 +157,20 @@ def _mujoco_muscle_alone(m: mujoco.MjModel, actuator: int, lengths, excitations,
     """Tendon force (N) of a MuJoCo muscle actuator alone at tendon lengths (m) per physics step,
     excitations per physics step; MuJoCo's activation dynamics by Euler at the model's timestep."""
     h, lr = m.opt.timestep, m.actuator_lengthrange[actuator]
-    gain, bias, dyn = m.actuator_gainprm[actuator, :9], m.actuator_biasprm[actuator, :9], m.actuator_dynprm[actuator, :3]
+    gain, bias, dyn = (
+        m.actuator_gainprm[actuator, :9],
+        m.actuator_biasprm[actuator, :9],
+        m.actuator_dynprm[actuator, :3],
+    )
     act, out = 0.05, []
     for k, (length, u) in enumerate(zip(lengths, excitations)):
-        act = float(np.clip(act + h * mujoco.mju_muscleDynamics(float(np.clip(u, 0.01, 1.0)), act, dyn), 0.0, 1.0))
+        act = float(
+            np.clip(act + h * mujoco.mju_muscleDynamics(float(np.clip(u, 0.01, 1.0)), act, dyn), 0.0, 1.0)
+        )
         velocity = (length - lengths[k - 1]) / h if k else 0.0
-        force = mujoco.mju_muscleGain(length, velocity, lr, 0.0, gain) * act + mujoco.mju_muscleBias(length, lr, 0.0, bias)
+        force = mujoco.mju_muscleGain(length, velocity, lr, 0.0, gain) * act + mujoco.mju_muscleBias(
+            length, lr, 0.0, bias
+        )
         if (k + 1) % steps_per_sample == 0:
             out.append(-force)
     return np.array(out)
@@ -164,25 +193,38 @@ def measure_muscles_alone(statics, envs: dict) -> dict:
         legacy.reset(obstacles=np.zeros((0, 3)))
     out = {}
     for i, name in enumerate(MUSCLE_NAMES[:9]):
-        one = thelen.Thelen2003.from_rows(p.rows()[i:i + 1])
+        one = thelen.Thelen2003.from_rows(p.rows()[i : i + 1])
         offset = float(statics.path_lengths(name, {}))
         row = {}
-        for run, (steps, amplitude, frequency) in {"step": (STEP_EXCITATION, 0.0, 0.0),
-                                                   "sine": ([(0.0, SINE[2])], SINE[0], SINE[1])}.items():
+        for run, (steps, amplitude, frequency) in {
+            "step": (STEP_EXCITATION, 0.0, 0.0),
+            "sine": ([(0.0, SINE[2])], SINE[0], SINE[1]),
+        }.items():
             ref = muscle_response(name, times, steps, offset, amplitude, frequency)
             change = amplitude * np.sin(2 * np.pi * frequency * t)
             u = np.array([_excitation_at(steps, tk - h) for tk in t])
-            force, fiber = _thelen_alone(one, offset + change, u, h, ref["fiber_length0"], ref["activation0"], n_sub)
+            force, fiber = _thelen_alone(
+                one, offset + change, u, h, ref["fiber_length0"], ref["activation0"], n_sub
+            )
             fmax, lopt = p.max_isometric_force[i], p.optimal_fiber_length[i]
-            row[run] = {"reference_peak_force_N": float(ref["tendon_force"].max()), "opensim": {
-                "force_rms_per_fmax": float(np.sqrt(np.mean((force - ref["tendon_force"]) ** 2)) / fmax),
-                "fiber_rms_per_lopt": float(np.sqrt(np.mean((fiber - ref["fiber_length"]) ** 2)) / lopt)}}
+            row[run] = {
+                "reference_peak_force_N": float(ref["tendon_force"].max()),
+                "opensim": {
+                    "force_rms_per_fmax": float(np.sqrt(np.mean((force - ref["tendon_force"]) ** 2)) / fmax),
+                    "fiber_rms_per_lopt": float(np.sqrt(np.mean((fiber - ref["fiber_length"]) ** 2)) / lopt),
+                },
+            }
             if legacy is not None:
                 actuator = mujoco.mj_name2id(legacy.model, mujoco.mjtObj.mjOBJ_ACTUATOR, name)
-                lengths = float(legacy.data.actuator_length[actuator]) + change  # MuJoCo's tendon at the same pose
+                lengths = (
+                    float(legacy.data.actuator_length[actuator]) + change
+                )  # MuJoCo's tendon at the same pose
                 mj_force = _mujoco_muscle_alone(legacy.model, actuator, lengths, u, n_sub)
                 row[run]["mujoco"] = {
-                    "force_rms_per_fmax": float(np.sqrt(np.mean((mj_force - ref["tendon_force"]) ** 2)) / fmax)}
+                    "force_rms_per_fmax": float(
+                        np.sqrt(np.mean((mj_force - ref["tendon_force"]) ** 2)) / fmax
+                    )
+                }
         out[name] = row
     return out
 
@@ -195,8 +237,15 @@ def _excitation_at(steps, t: float) -> float:
     return value
 
 
-def _thelen_alone(p: thelen.Thelen2003, lengths, excitations, h: float, fiber0: float, activation0: float,
-                  steps_per_sample: int):
+def _thelen_alone(
+    p: thelen.Thelen2003,
+    lengths,
+    excitations,
+    h: float,
+    fiber0: float,
+    activation0: float,
+    steps_per_sample: int,
+):
     """(tendon force (N), fiber length (m)) of one muscle advanced as the physics steps do
     (``physics.advance_muscles``) at path lengths and excitations per physics step, sampled every
     ``steps_per_sample`` steps."""
@@ -205,7 +254,9 @@ def _thelen_alone(p: thelen.Thelen2003, lengths, excitations, h: float, fiber0: 
     a, fiber, velocity = np.array([activation0]), np.array([fiber0]), np.zeros(1)
     force, fibers = [], []
     for k, (length, u) in enumerate(zip(lengths, excitations)):
-        a, fiber, velocity = advance_muscles(np, p, u, a, fiber, velocity, np.array([length]), h, NEWTON_ITERATIONS)
+        a, fiber, velocity = advance_muscles(
+            np, p, u, a, fiber, velocity, np.array([length]), h, NEWTON_ITERATIONS
+        )
         if (k + 1) % steps_per_sample == 0:
             force.append(thelen.tendon_force(np, p, fiber, np.array([length]))[0])
             fibers.append(fiber[0])
@@ -229,20 +280,27 @@ def measure_moment_arms(statics, model, envs: dict) -> dict:
                 phys = env.stepper.physics
                 _, arms = pth.lengths_and_arms(np, phys.paths, leg)
                 i = MUSCLE_NAMES.index(mus.name)
-                ours = {c: arms[:, i, list(phys.paths.variable[i]).index(LEG_JOINTS.index(c))] for c in coords}
+                ours = {
+                    c: arms[:, i, list(phys.paths.variable[i]).index(LEG_JOINTS.index(c))] for c in coords
+                }
             else:
                 tendon = env.model.actuator(mus.name).trnid[0]
                 h = 1e-5
                 ours = {}
                 for c in coords:
                     up, down = {**q, c: q[c] + h}, {**q, c: q[c] - h}
-                    ours[c] = -(convert.mujoco_path_lengths(env.model, up)[:, tendon]
-                                - convert.mujoco_path_lengths(env.model, down)[:, tendon]) / (2 * h)
+                    ours[c] = -(
+                        convert.mujoco_path_lengths(env.model, up)[:, tendon]
+                        - convert.mujoco_path_lengths(env.model, down)[:, tendon]
+                    ) / (2 * h)
             out[physics][mus.name] = {}
             for c in coords:
                 peak, err = np.abs(ref[c]).max(), ours[c] - ref[c]
-                out[physics][mus.name][c] = {"rms_rel": float(np.sqrt(np.mean(err ** 2)) / peak),
-                                             "max_rel": float(np.abs(err).max() / peak), "peak_m": float(peak)}
+                out[physics][mus.name][c] = {
+                    "rms_rel": float(np.sqrt(np.mean(err**2)) / peak),
+                    "max_rel": float(np.abs(err).max() / peak),
+                    "peak_m": float(peak),
+                }
     return out
 
 
@@ -255,8 +313,9 @@ def measure_ligaments(statics, lay: mdl.Layout) -> dict:
         worst = 0.0
         for speed in (0.0, 1.0):
             qd = np.full_like(q, speed)
-            ours = mdl.ligament_torques(np, np.repeat(q[:, None], 6, 1), np.repeat(qd[:, None], 6, 1),
-                                        lay.ligament_params)[:, i]
+            ours = mdl.ligament_torques(
+                np, np.repeat(q[:, None], 6, 1), np.repeat(qd[:, None], 6, 1), lay.ligament_params
+            )[:, i]
             worst = max(worst, float(np.abs(ours - statics.ligament_torques(c, q, qd)).max()))
         out[c] = {"max_abs_error_Nm": worst}
     return out
@@ -264,7 +323,9 @@ def measure_ligaments(statics, lay: mdl.Layout) -> dict:
 
 def worst(rows: dict, key: str):
     """(name, value) of the largest ``key`` among ``rows`` (name -> dict)."""
-    return max(((name, row[key]) for name, row in rows.items() if row.get(key) is not None), key=lambda kv: kv[1])
+    return max(
+        ((name, row[key]) for name, row in rows.items() if row.get(key) is not None), key=lambda kv: kv[1]
+    )
 
 
 def table(report: dict) -> list[dict]:
@@ -275,43 +336,115 @@ def table(report: dict) -> list[dict]:
     def row(measure, target, values, fmt):
         rows.append({"measure": measure, "target": target, "values": values, "fmt": fmt})
 
-    for key, target in (("angle_rms_deg_0.3s", TARGETS["angle_rms_deg_0.3s"]),
-                        ("angle_rms_deg_1.0s", TARGETS["angle_rms_deg_1.0s"])):
-        row(f"open-loop angles, RMS over {key[-4:-1]} s (worst pattern, deg)", target,
-            {ph: worst({n: r[ph] for n, r in rp.items()}, key) for ph in report["physics"]}, "{:.2f}")
+    for key, target in (
+        ("angle_rms_deg_0.3s", TARGETS["angle_rms_deg_0.3s"]),
+        ("angle_rms_deg_1.0s", TARGETS["angle_rms_deg_1.0s"]),
+    ):
+        row(
+            f"open-loop angles, RMS over {key[-4:-1]} s (worst pattern, deg)",
+            target,
+            {ph: worst({n: r[ph] for n, r in rp.items()}, key) for ph in report["physics"]},
+            "{:.2f}",
+        )
     zero = rp["constant 0"]
-    row("zero excitation: fall time error (s)", TARGETS["zero_fall_time_s"],
-        {ph: ("constant 0", abs((zero[ph]["fall_s"] or np.inf) - zero["reference"]["fall_s"])) for ph in report["physics"]},
-        "{:.2f}")
-    row("zero excitation: pelvis x at the fall, error (m)", TARGETS["zero_fall_x_m"],
-        {ph: ("constant 0", abs((zero[ph]["fall_x_m"] if zero[ph]["fall_x_m"] is not None else np.inf)
-                                - zero["reference"]["fall_x_m"])) for ph in report["physics"]}, "{:.3f}")
+    row(
+        "zero excitation: fall time error (s)",
+        TARGETS["zero_fall_time_s"],
+        {
+            ph: ("constant 0", abs((zero[ph]["fall_s"] or np.inf) - zero["reference"]["fall_s"]))
+            for ph in report["physics"]
+        },
+        "{:.2f}",
+    )
+    row(
+        "zero excitation: pelvis x at the fall, error (m)",
+        TARGETS["zero_fall_x_m"],
+        {
+            ph: (
+                "constant 0",
+                abs(
+                    (zero[ph]["fall_x_m"] if zero[ph]["fall_x_m"] is not None else np.inf)
+                    - zero["reference"]["fall_x_m"]
+                ),
+            )
+            for ph in report["physics"]
+        },
+        "{:.3f}",
+    )
     half = rp["constant 0.5"]
-    row("constant 0.5: highest pelvis height, error (m)", TARGETS["half_peak_height_m"],
-        {ph: ("constant 0.5", abs(half[ph]["peak_height_m"] - half["reference"]["peak_height_m"]))
-         for ph in report["physics"]}, "{:.4f}")
+    row(
+        "constant 0.5: highest pelvis height, error (m)",
+        TARGETS["half_peak_height_m"],
+        {
+            ph: ("constant 0.5", abs(half[ph]["peak_height_m"] - half["reference"]["peak_height_m"]))
+            for ph in report["physics"]
+        },
+        "{:.4f}",
+    )
     stand = st["standing"]
-    row("standing: vertical force per sphere, worst relative error", TARGETS["standing_sphere_force_rel"],
-        {ph: worst({s: {"e": abs(stand[ph][s] - stand["reference"][s]) / stand["reference"][s]} for s in FOOT_SPHERES},
-                   "e") for ph in report["physics"]}, "{:.1%}")
+    row(
+        "standing: vertical force per sphere, worst relative error",
+        TARGETS["standing_sphere_force_rel"],
+        {
+            ph: worst(
+                {
+                    s: {"e": abs(stand[ph][s] - stand["reference"][s]) / stand["reference"][s]}
+                    for s in FOOT_SPHERES
+                },
+                "e",
+            )
+            for ph in report["physics"]
+        },
+        "{:.1%}",
+    )
     alone = report["muscles_alone"]
-    row("each muscle alone: tendon force RMS / F_max (worst muscle and run)", TARGETS["muscle_force_rms_per_fmax"],
-        {ph: worst({f"{m} {run}": r[run][ph] for m, r in alone.items() for run in r if ph in r[run]},
-                   "force_rms_per_fmax") for ph in report["physics"]}, "{:.2%}")
-    row("each muscle alone: fiber length RMS / l_opt (worst)", TARGETS["muscle_fiber_rms_per_lopt"],
-        {ph: worst({f"{m} {run}": r[run][ph] for m, r in alone.items() for run in r}, "fiber_rms_per_lopt")
-         if ph == "opensim" else None for ph in report["physics"]}, "{:.2%}")
-    row("moment arm RMS error / peak (worst muscle and joint)", None,
-        {ph: worst({f"{m} / {c}": v for m, r in st["moment_arms"][ph].items() for c, v in r.items()}, "rms_rel")
-         for ph in report["physics"]}, "{:.1%}")
+    row(
+        "each muscle alone: tendon force RMS / F_max (worst muscle and run)",
+        TARGETS["muscle_force_rms_per_fmax"],
+        {
+            ph: worst(
+                {f"{m} {run}": r[run][ph] for m, r in alone.items() for run in r if ph in r[run]},
+                "force_rms_per_fmax",
+            )
+            for ph in report["physics"]
+        },
+        "{:.2%}",
+    )
+    row(
+        "each muscle alone: fiber length RMS / l_opt (worst)",
+        TARGETS["muscle_fiber_rms_per_lopt"],
+        {
+            ph: worst({f"{m} {run}": r[run][ph] for m, r in alone.items() for run in r}, "fiber_rms_per_lopt")
+            if ph == "opensim"
+            else None
+            for ph in report["physics"]
+        },
+        "{:.2%}",
+    )
+    row(
+        "moment arm RMS error / peak (worst muscle and joint)",
+        None,
+        {
+            ph: worst(
+                {f"{m} / {c}": v for m, r in st["moment_arms"][ph].items() for c, v in r.items()}, "rms_rel"
+            )
+            for ph in report["physics"]
+        },
+        "{:.1%}",
+    )
     return rows
 
 
 def summary(report: dict) -> str:
     physics = report["physics"]
-    lines = [f"# Fidelity against OpenSim 4.6 (2017 semantics, accuracy {report['accuracy']:g})", "",
-             "C MuJoCo, float64, one thread. Angles: pelvis tilt and the six joints.", "",
-             "| measure | target | " + " | ".join(physics) + " |", "|---|---|" + "---|" * len(physics)]
+    lines = [
+        f"# Fidelity against OpenSim 4.6 (2017 semantics, accuracy {report['accuracy']:g})",
+        "",
+        "C MuJoCo, float64, one thread. Angles: pelvis tilt and the six joints.",
+        "",
+        "| measure | target | " + " | ".join(physics) + " |",
+        "|---|---|" + "---|" * len(physics),
+    ]
     for r in table(report):
         cells = []
         for ph in physics:
@@ -324,38 +457,69 @@ def summary(report: dict) -> str:
             cells.append(f"{r['fmt'].format(v)}{met} ({name})")
         target = "" if r["target"] is None else r["fmt"].format(r["target"])
         lines.append(f"| {r['measure']} | {target} | " + " | ".join(cells) + " |")
-    lines += ["", "## Open-loop replays from the 2017 reset", "",
-              "| pattern | physics | angles RMS 0.3 s (deg) | 1.0 s (deg) | pelvis x, y RMS 1.0 s (cm) | fall (s) | "
-              "x at fall (m) | highest pelvis (m) |", "|---|---|---|---|---|---|---|---|"]
+    lines += [
+        "",
+        "## Open-loop replays from the 2017 reset",
+        "",
+        "| pattern | physics | angles RMS 0.3 s (deg) | 1.0 s (deg) | pelvis x, y RMS 1.0 s (cm) | fall (s) | "
+        "x at fall (m) | highest pelvis (m) |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
     for name, row in report["replays"].items():
         ref = row["reference"]
-        fall = lambda r: (f"{r['fall_s']:.2f}", f"{r['fall_x_m']:.3f}") if r["fall_s"] is not None else ("-", "-")
+        fall = lambda r: (
+            (f"{r['fall_s']:.2f}", f"{r['fall_x_m']:.3f}") if r["fall_s"] is not None else ("-", "-")
+        )
         lines.append(f"| {name} | OpenSim | | | | {' | '.join(fall(ref))} | {ref['peak_height_m']:.4f} |")
         for ph in physics:
             r = row[ph]
-            lines.append(f"| | {ph} | {r['angle_rms_deg_0.3s']:.2f} | {r['angle_rms_deg_1.0s']:.2f} | "
-                         f"{r['pelvis_xy_rms_cm_1.0s']:.2f} | {' | '.join(fall(r))} | {r['peak_height_m']:.4f} |")
+            lines.append(
+                f"| | {ph} | {r['angle_rms_deg_0.3s']:.2f} | {r['angle_rms_deg_1.0s']:.2f} | "
+                f"{r['pelvis_xy_rms_cm_1.0s']:.2f} | {' | '.join(fall(r))} | {r['peak_height_m']:.4f} |"
+            )
     stand = report["statics"]["standing"]
-    lines += ["", "## Standing at the default pose: vertical force per sphere (N)", "",
-              "| sphere | OpenSim | " + " | ".join(physics) + " |", "|---|---|" + "---|" * len(physics)]
-    lines += [f"| {s} | {stand['reference'][s]:.1f} | " + " | ".join(f"{stand[ph][s]:.1f}" for ph in physics) + " |"
-              for s in FOOT_SPHERES]
-    lines += ["", "## Each muscle alone (right leg): RMS error of the tendon force / F_max", "",
-              "| muscle | run | peak force OpenSim (N) | " + " | ".join(physics) + " | fiber length RMS / l_opt (opensim) |",
-              "|---|---|---|" + "---|" * (len(physics) + 1)]
+    lines += [
+        "",
+        "## Standing at the default pose: vertical force per sphere (N)",
+        "",
+        "| sphere | OpenSim | " + " | ".join(physics) + " |",
+        "|---|---|" + "---|" * len(physics),
+    ]
+    lines += [
+        f"| {s} | {stand['reference'][s]:.1f} | " + " | ".join(f"{stand[ph][s]:.1f}" for ph in physics) + " |"
+        for s in FOOT_SPHERES
+    ]
+    lines += [
+        "",
+        "## Each muscle alone (right leg): RMS error of the tendon force / F_max",
+        "",
+        "| muscle | run | peak force OpenSim (N) | "
+        + " | ".join(physics)
+        + " | fiber length RMS / l_opt (opensim) |",
+        "|---|---|---|" + "---|" * (len(physics) + 1),
+    ]
     for name, row in report["muscles_alone"].items():
         for run, r in row.items():
             cells = " | ".join(f"{r[ph]['force_rms_per_fmax']:.2%}" if ph in r else "-" for ph in physics)
-            lines.append(f"| {name} | {run} | {r['reference_peak_force_N']:.0f} | {cells} | "
-                         f"{r['opensim']['fiber_rms_per_lopt']:.2%} |")
+            lines.append(
+                f"| {name} | {run} | {r['reference_peak_force_N']:.0f} | {cells} | "
+                f"{r['opensim']['fiber_rms_per_lopt']:.2%} |"
+            )
     arms = report["statics"]["moment_arms"]
-    lines += ["", "## Moment arms (right leg): RMS / max error relative to the peak", "",
-              "| muscle | joint | peak (m) | " + " | ".join(physics) + " |", "|---|---|---|" + "---|" * len(physics)]
+    lines += [
+        "",
+        "## Moment arms (right leg): RMS / max error relative to the peak",
+        "",
+        "| muscle | joint | peak (m) | " + " | ".join(physics) + " |",
+        "|---|---|---|" + "---|" * len(physics),
+    ]
     first = arms[physics[0]]
     for mus, row in first.items():
         if mus.endswith("_r"):
             for c, v in row.items():
-                cells = " | ".join(f"{arms[ph][mus][c]['rms_rel']:.1%} / {arms[ph][mus][c]['max_rel']:.1%}" for ph in physics)
+                cells = " | ".join(
+                    f"{arms[ph][mus][c]['rms_rel']:.1%} / {arms[ph][mus][c]['max_rel']:.1%}" for ph in physics
+                )
                 lines.append(f"| {mus} | {c} | {v['peak_m']:.4f} | {cells} |")
     lig = max(v["max_abs_error_Nm"] for v in report["statics"]["ligaments"].values())
     lines += ["", f"Ligament torques (both physics): max abs error {lig:.1e} N m."]
@@ -368,8 +532,11 @@ def plot(report: dict, traces: dict, out: Path) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    styles = {"reference": ("k-", "OpenSim 4.6"), "opensim": ("C0--", "l2r_jax, opensim physics"),
-              "mujoco": ("C1:", "l2r_jax, mujoco physics")}
+    styles = {
+        "reference": ("k-", "OpenSim 4.6"),
+        "opensim": ("C0--", "l2r_jax, opensim physics"),
+        "mujoco": ("C1:", "l2r_jax, mujoco physics"),
+    }
     labels = ["pelvis_tilt", *LEG_JOINTS[:3]]
     for name, runs in traces.items():
         fig, axes = plt.subplots(2, 3, figsize=(14, 6.5), sharex=True)
@@ -421,13 +588,21 @@ def run(out: Path, accuracy: float = 1e-3, physics=PHYSICS) -> dict:
     envs = {ph: CpuRunEnv(physics=ph) for ph in physics}
     obs_ref = ref.reset(obstacles=np.zeros((0, 3)))
     statics, model = OsimStatics(), osim.load(original.fetch())
-    report = {"accuracy": accuracy, "physics": list(physics), "targets": TARGETS,
-              "reset": {ph: float(np.abs(env.reset(obstacles=np.zeros((0, 3))) - obs_ref).max())
-                        for ph, env in envs.items()}}
+    report = {
+        "accuracy": accuracy,
+        "physics": list(physics),
+        "targets": TARGETS,
+        "reset": {
+            ph: float(np.abs(env.reset(obstacles=np.zeros((0, 3))) - obs_ref).max())
+            for ph, env in envs.items()
+        },
+    }
     report["replays"], traces = measure_replays(ref, envs)
-    report["statics"] = {"standing": measure_standing(statics, envs),
-                         "moment_arms": measure_moment_arms(statics, model, envs),
-                         "ligaments": measure_ligaments(statics, next(iter(envs.values())).layout)}
+    report["statics"] = {
+        "standing": measure_standing(statics, envs),
+        "moment_arms": measure_moment_arms(statics, model, envs),
+        "ligaments": measure_ligaments(statics, next(iter(envs.values())).layout),
+    }
     report["muscles_alone"] = measure_muscles_alone(statics, envs)
     (out / "fidelity.json").write_text(json.dumps(report, indent=2))
     (out / "summary.md").write_text(summary(report))

@@ -34,8 +34,22 @@ def fetch() -> Path:
     if "L2R_OSIM" in os.environ:
         raise FileNotFoundError(f"L2R_OSIM={path} is not a file")
     with tempfile.TemporaryDirectory() as tmp:
-        subprocess.run([sys.executable, "-m", "pip", "download", "--quiet", "--no-deps", "--no-binary", ":all:",
-                        SDIST, "-d", tmp], check=True)
+        subprocess.run(
+            [
+                sys.executable,
+                "-m",
+                "pip",
+                "download",
+                "--quiet",
+                "--no-deps",
+                "--no-binary",
+                ":all:",
+                SDIST,
+                "-d",
+                tmp,
+            ],
+            check=True,
+        )
         (sdist,) = Path(tmp).glob("osim*rl-3.0.11.tar.gz")
         with tarfile.open(sdist) as tar:
             data = tar.extractfile(MEMBER).read()
@@ -47,7 +61,9 @@ def fetch() -> Path:
 
 
 if __name__ == "__main__":
-    argparse.ArgumentParser(prog="python -m l2r_jax.opensim.original",
-                            description=f"Print the path of gait9dof18musc.osim, fetching it into {CACHE} if needed "
-                                        "(L2R_OSIM=path: use that file instead).").parse_args()
+    argparse.ArgumentParser(
+        prog="python -m l2r_jax.opensim.original",
+        description=f"Print the path of gait9dof18musc.osim, fetching it into {CACHE} if needed "
+        "(L2R_OSIM=path: use that file instead).",
+    ).parse_args()
     print(fetch())

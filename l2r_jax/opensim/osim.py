@@ -229,9 +229,17 @@ class OsimModel:
 # Thelen2003Muscle defaults of OpenSim 4.6 (Thelen2003Muscle::constructProperties) for
 # properties a file may leave out.
 _THELEN_DEFAULTS = dict(
-    FmaxTendonStrain=0.04, FmaxMuscleStrain=0.6, KshapeActive=0.45, KshapePassive=5.0,
-    Af=0.25, Flen=1.4, fv_linear_extrap_threshold=0.95, maximum_pennation_angle=float(np.arccos(0.1)),
-    minimum_activation=0.01, activation_time_constant=0.015, deactivation_time_constant=0.05,
+    FmaxTendonStrain=0.04,
+    FmaxMuscleStrain=0.6,
+    KshapeActive=0.45,
+    KshapePassive=5.0,
+    Af=0.25,
+    Flen=1.4,
+    fv_linear_extrap_threshold=0.95,
+    maximum_pennation_angle=float(np.arccos(0.1)),
+    minimum_activation=0.01,
+    activation_time_constant=0.015,
+    deactivation_time_constant=0.05,
 )
 DEFAULT_FIBER_LENGTH = 0.1  # m: every muscle's fiber-length state after initializeState (the Muscle default)
 DEFAULT_ACTIVATION = 0.05  # likewise, the activation state
@@ -267,8 +275,18 @@ def _body(el: ET.Element) -> Body:
     holder = el.find("Joint")  # OpenSim 3's <Joint> holds the body's one joint, or nothing
     joints = [] if holder is None else list(holder)
     if not joints:
-        return Body(name, None, float(el.findtext("mass")), _vec(el.findtext("mass_center")),
-                    inertia, "", "", np.zeros(3), (), None)
+        return Body(
+            name,
+            None,
+            float(el.findtext("mass")),
+            _vec(el.findtext("mass_center")),
+            inertia,
+            "",
+            "",
+            np.zeros(3),
+            (),
+            None,
+        )
     (joint,) = joints
     for tag in ("orientation_in_parent", "orientation", "location"):
         if np.any(_vec(joint.findtext(tag, "0 0 0"))):
@@ -280,10 +298,16 @@ def _body(el: ET.Element) -> Body:
     elif joint.tag not in ("PlanarJoint", "PinJoint", "WeldJoint"):
         raise ValueError(f"joint type {joint.tag} is not supported")
     return Body(
-        name=name, parent=joint.findtext("parent_body"), mass=float(el.findtext("mass")),
-        com=_vec(el.findtext("mass_center")), inertia=inertia, joint_type=joint.tag,
-        joint_name=joint.get("name"), location_in_parent=_vec(joint.findtext("location_in_parent")),
-        coordinates=coords, translation_splines=splines,
+        name=name,
+        parent=joint.findtext("parent_body"),
+        mass=float(el.findtext("mass")),
+        com=_vec(el.findtext("mass_center")),
+        inertia=inertia,
+        joint_type=joint.tag,
+        joint_name=joint.get("name"),
+        location_in_parent=_vec(joint.findtext("location_in_parent")),
+        coordinates=coords,
+        translation_splines=splines,
     )
 
 
@@ -292,9 +316,11 @@ def _custom_joint_splines(joint: ET.Element, coords) -> tuple[SimmSpline, SimmSp
     (coord,) = coords
     axes = {a.get("name"): a for a in joint.iter("TransformAxis")}
     rot = axes["rotation1"]
-    if (rot.findtext("coordinates").strip() != coord.name
-            or not np.allclose(_vec(rot.findtext("axis")), [0, 0, 1])
-            or not np.allclose(_vec(rot.find("function/LinearFunction/coefficients").text), [1, 0])):
+    if (
+        rot.findtext("coordinates").strip() != coord.name
+        or not np.allclose(_vec(rot.findtext("axis")), [0, 0, 1])
+        or not np.allclose(_vec(rot.find("function/LinearFunction/coefficients").text), [1, 0])
+    ):
         raise ValueError(f"joint {joint.get('name')}: rotation1 must be the coordinate about z")
     for name in ("rotation2", "rotation3", "translation3"):
         if axes[name].findtext("coordinates", "").strip():
@@ -331,7 +357,8 @@ def _muscle(el: ET.Element) -> Muscle:
         return float(el.findtext(tag, str(_THELEN_DEFAULTS.get(tag, "nan"))))
 
     return Muscle(
-        name=el.get("name"), path=points,
+        name=el.get("name"),
+        path=points,
         max_isometric_force=prop("max_isometric_force"),
         optimal_fiber_length=prop("optimal_fiber_length"),
         tendon_slack_length=prop("tendon_slack_length"),
@@ -339,10 +366,15 @@ def _muscle(el: ET.Element) -> Muscle:
         max_contraction_velocity=prop("max_contraction_velocity"),
         activation_time_constant=prop("activation_time_constant"),
         deactivation_time_constant=prop("deactivation_time_constant"),
-        fmax_tendon_strain=prop("FmaxTendonStrain"), fmax_muscle_strain=prop("FmaxMuscleStrain"),
-        kshape_active=prop("KshapeActive"), kshape_passive=prop("KshapePassive"),
-        af=prop("Af"), flen=prop("Flen"), fv_linear_extrap_threshold=prop("fv_linear_extrap_threshold"),
-        maximum_pennation_angle=prop("maximum_pennation_angle"), minimum_activation=prop("minimum_activation"),
+        fmax_tendon_strain=prop("FmaxTendonStrain"),
+        fmax_muscle_strain=prop("FmaxMuscleStrain"),
+        kshape_active=prop("KshapeActive"),
+        kshape_passive=prop("KshapePassive"),
+        af=prop("Af"),
+        flen=prop("Flen"),
+        fv_linear_extrap_threshold=prop("fv_linear_extrap_threshold"),
+        maximum_pennation_angle=prop("maximum_pennation_angle"),
+        minimum_activation=prop("minimum_activation"),
         default_activation=float(el.findtext("default_activation", str(DEFAULT_ACTIVATION))),
         default_fiber_length=float(el.findtext("default_fiber_length", str(DEFAULT_FIBER_LENGTH))),
     )
@@ -367,28 +399,50 @@ def load(path: str | Path) -> OsimModel:
     muscles = tuple(_muscle(m) for m in forces.iter("Thelen2003Muscle"))
     ligaments = tuple(
         Ligament(
-            name=f.get("name"), coordinate=f.findtext("coordinate").strip(),
-            **{k: float(f.findtext(k)) for k in (
-                "upper_stiffness", "upper_limit", "lower_stiffness", "lower_limit", "damping",
-                "transition")},
-        ) for f in forces.iter("CoordinateLimitForce"))
+            name=f.get("name"),
+            coordinate=f.findtext("coordinate").strip(),
+            **{
+                k: float(f.findtext(k))
+                for k in (
+                    "upper_stiffness",
+                    "upper_limit",
+                    "lower_stiffness",
+                    "lower_limit",
+                    "damping",
+                    "transition",
+                )
+            },
+        )
+        for f in forces.iter("CoordinateLimitForce")
+    )
     contact_forces = tuple(
         HuntCrossley(
-            name=f.get("name"), geometry=tuple(f.findtext(".//geometry").split()),
-            stiffness=float(f.findtext(".//stiffness")), dissipation=float(f.findtext(".//dissipation")),
+            name=f.get("name"),
+            geometry=tuple(f.findtext(".//geometry").split()),
+            stiffness=float(f.findtext(".//stiffness")),
+            dissipation=float(f.findtext(".//dissipation")),
             static_friction=float(f.findtext(".//static_friction")),
             dynamic_friction=float(f.findtext(".//dynamic_friction")),
             viscous_friction=float(f.findtext(".//viscous_friction")),
             transition_velocity=float(f.findtext("transition_velocity")),
-        ) for f in forces.iter("HuntCrossleyForce"))
+        )
+        for f in forces.iter("HuntCrossleyForce")
+    )
     spheres = tuple(
-        ContactSphere(s.get("name"), s.findtext("body_name"), _vec(s.findtext("location")),
-                      float(s.findtext("radius")))
-        for s in model.iter("ContactSphere"))
+        ContactSphere(
+            s.get("name"), s.findtext("body_name"), _vec(s.findtext("location")), float(s.findtext("radius"))
+        )
+        for s in model.iter("ContactSphere")
+    )
     return OsimModel(
-        name=model.get("name"), credits=(model.findtext("credits") or "").strip(),
-        gravity=_vec(model.findtext("gravity")), bodies=tuple(order), muscles=muscles,
-        ligaments=ligaments, contact_spheres=spheres, contact_forces=contact_forces,
+        name=model.get("name"),
+        credits=(model.findtext("credits") or "").strip(),
+        gravity=_vec(model.findtext("gravity")),
+        bodies=tuple(order),
+        muscles=muscles,
+        ligaments=ligaments,
+        contact_spheres=spheres,
+        contact_forces=contact_forces,
     )
 
 
@@ -439,8 +493,13 @@ def _coordinate_value(model: OsimModel, q: dict[str, np.ndarray], name: str, sha
     return np.broadcast_to(np.asarray(q.get(name, model.coordinates[name].default), dtype=float), shape)
 
 
-def _path_length(model: OsimModel, muscle: Muscle, q: dict[str, np.ndarray], at: dict[str, np.ndarray],
-                 clamp_moving: bool = True):
+def _path_length(
+    model: OsimModel,
+    muscle: Muscle,
+    q: dict[str, np.ndarray],
+    at: dict[str, np.ndarray],
+    clamp_moving: bool = True,
+):
     """Path length at poses ``q`` with the active points and moving-point locations of poses ``at``,
     moving points displaced along their slope by q - at (``at`` = ``q``: the length itself); with
     ``clamp_moving`` False, moving points follow their splines beyond their coordinate's range."""
@@ -454,10 +513,16 @@ def _path_length(model: OsimModel, muscle: Muscle, q: dict[str, np.ndarray], at:
             name = p.moving[0]
             value, value_at = (_coordinate_value(model, d, name, shape) for d in (q, at))
             lo, hi = model.coordinates[name].range if clamp_moving else (-np.inf, np.inf)
-            local = p.location_at(np.clip(value_at, lo, hi)) + p.location_slope(value_at) * (value - value_at)[..., None]
+            local = (
+                p.location_at(np.clip(value_at, lo, hi))
+                + p.location_slope(value_at) * (value - value_at)[..., None]
+            )
         points.append(o + np.einsum("...ij,...j->...i", r, np.broadcast_to(local, shape + (3,))))
-        active.append(p.is_active(_coordinate_value(model, at, p.condition[0], shape)) if p.condition
-                      else np.ones(shape, bool))
+        active.append(
+            p.is_active(_coordinate_value(model, at, p.condition[0], shape))
+            if p.condition
+            else np.ones(shape, bool)
+        )
     length = np.zeros(shape)
     last = points[0]
     for pt, on in zip(points[1:], active[1:]):
@@ -467,7 +532,9 @@ def _path_length(model: OsimModel, muscle: Muscle, q: dict[str, np.ndarray], at:
     return length
 
 
-def path_length(model: OsimModel, muscle: Muscle, q: dict[str, np.ndarray], clamp_moving: bool = True) -> np.ndarray:
+def path_length(
+    model: OsimModel, muscle: Muscle, q: dict[str, np.ndarray], clamp_moving: bool = True
+) -> np.ndarray:
     """Length (m) of the muscle's geometry path (``GeometryPath::getLength``): straight segments
     between active points; conditional points active within their range +- 1e-5; moving points
     placed at their coordinate clamped to its range. With ``clamp_moving`` False, moving points
@@ -477,8 +544,9 @@ def path_length(model: OsimModel, muscle: Muscle, q: dict[str, np.ndarray], clam
     return _path_length(model, muscle, q, q, clamp_moving)
 
 
-def path_moment_arm(model: OsimModel, muscle: Muscle, q: dict[str, np.ndarray], coordinate: str,
-                    h: float = 1e-6) -> np.ndarray:
+def path_moment_arm(
+    model: OsimModel, muscle: Muscle, q: dict[str, np.ndarray], coordinate: str, h: float = 1e-6
+) -> np.ndarray:
     """Moment arm (m) about ``coordinate`` as OpenSim applies the tension (``computeMomentArm``):
     -dL/dq with the active points of the pose, and moving points moving along their spline's slope
     at the unclamped coordinate (``getdPointdQ``). Equal to -dL/dq except where a moving point's
@@ -516,20 +584,20 @@ def static_tendon_force(muscle: Muscle, length: np.ndarray, activation: float, c
     length = np.asarray(length, dtype=float)
 
     def fiber_force_along(l_f):  # fiber force projected on the tendon, N
-        cos_a = np.sqrt(np.maximum(l_f ** 2 - h ** 2, 0.0)) / l_f
+        cos_a = np.sqrt(np.maximum(l_f**2 - h**2, 0.0)) / l_f
         active, passive = thelen_curves(muscle, l_f / lo)
         return muscle.max_isometric_force * (activation * active + passive) * cos_a
 
     if not compliant:
-        l_f = np.sqrt(h ** 2 + np.maximum(length - ls, 0.0) ** 2)
+        l_f = np.sqrt(h**2 + np.maximum(length - ls, 0.0) ** 2)
         return fiber_force_along(np.maximum(l_f, h + 1e-9))
     low = np.full_like(length, h + 1e-9)
-    high = np.sqrt(h ** 2 + np.maximum(length - ls, 0.0) ** 2) + 1e-9  # tendon at slack: most fiber
+    high = np.sqrt(h**2 + np.maximum(length - ls, 0.0) ** 2) + 1e-9  # tendon at slack: most fiber
     for _ in range(60):
         mid = 0.5 * (low + high)
-        along = np.sqrt(np.maximum(mid ** 2 - h ** 2, 0.0))
+        along = np.sqrt(np.maximum(mid**2 - h**2, 0.0))
         tendon = muscle.max_isometric_force * thelen_tendon_force(muscle, (length - along - ls) / ls)
         fiber = fiber_force_along(mid)
         low, high = np.where(tendon > fiber, mid, low), np.where(tendon > fiber, high, mid)
-    along = np.sqrt(np.maximum((0.5 * (low + high)) ** 2 - h ** 2, 0.0))
+    along = np.sqrt(np.maximum((0.5 * (low + high)) ** 2 - h**2, 0.0))
     return muscle.max_isometric_force * thelen_tendon_force(muscle, (length - along - ls) / ls)

@@ -24,7 +24,9 @@ EDGE_GAP = 1e-4  # rad: grid points keep this distance from a piece's ends (the 
 
 def joint_ranges(model: osim.OsimModel) -> dict[str, tuple[float, float]]:
     """Range (rad) of each ligament-guarded coordinate: its CoordinateLimitForce's limits."""
-    return {lig.coordinate: (np.deg2rad(lig.lower_limit), np.deg2rad(lig.upper_limit)) for lig in model.ligaments}
+    return {
+        lig.coordinate: (np.deg2rad(lig.lower_limit), np.deg2rad(lig.upper_limit)) for lig in model.ligaments
+    }
 
 
 def crossed_coordinates(model: osim.OsimModel, muscle: osim.Muscle) -> list[str]:
@@ -50,8 +52,10 @@ def switch_and_breaks(model: osim.OsimModel, muscle: osim.Muscle, box: dict[str,
             names.add(name)
             breaks += list(model.coordinates[name].range)
     if len(names) > 1:
-        raise ValueError(f"{muscle.name}: conditional and moving points depend on {sorted(names)}; "
-                         "one switch coordinate per muscle is supported")
+        raise ValueError(
+            f"{muscle.name}: conditional and moving points depend on {sorted(names)}; "
+            "one switch coordinate per muscle is supported"
+        )
     if not names:
         return None, np.zeros(0)
     (name,) = names
@@ -82,7 +86,9 @@ def fit_muscle_path(model: osim.OsimModel, muscle: osim.Muscle, degree: int) -> 
         piece = dict(box)
         if switch:
             piece[switch] = (ends[k], ends[k + 1])
-        axes = [np.linspace(piece[c][0] + EDGE_GAP, piece[c][1] - EDGE_GAP, GRID[len(coords)]) for c in coords]
+        axes = [
+            np.linspace(piece[c][0] + EDGE_GAP, piece[c][1] - EDGE_GAP, GRID[len(coords)]) for c in coords
+        ]
         grid = np.meshgrid(*axes, indexing="ij")
         q = {c: g.ravel() for c, g in zip(coords, grid)}
         centre = np.array([(piece[c][0] + piece[c][1]) / 2 for c in coords])
@@ -95,11 +101,22 @@ def fit_muscle_path(model: osim.OsimModel, muscle: osim.Muscle, degree: int) -> 
             up, down = {**q, c: q[c] + h}, {**q, c: q[c] - h}
             slope = (osim.path_length(model, muscle, up) - osim.path_length(model, muscle, down)) / (2 * h)
             gap = osim.path_moment_arm(model, muscle, q, c) + slope
-            rows.append(np.linalg.lstsq(design, gap, rcond=None)[0] if np.abs(gap).max() > ARM_CORRECTION_MIN
-                        else np.zeros(len(table)))
+            rows.append(
+                np.linalg.lstsq(design, gap, rcond=None)[0]
+                if np.abs(gap).max() > ARM_CORRECTION_MIN
+                else np.zeros(len(table))
+            )
         lower.append(centre - half)
         upper.append(centre + half)
         length.append(coef)
         correction.append(np.stack(rows))
-    return MusclePath(tuple(coords), switch, degree, breaks, np.array(lower), np.array(upper), np.array(length),
-                      np.array(correction))
+    return MusclePath(
+        tuple(coords),
+        switch,
+        degree,
+        breaks,
+        np.array(lower),
+        np.array(upper),
+        np.array(length),
+        np.array(correction),
+    )

@@ -58,7 +58,9 @@ def _import_opensim():
     try:
         import opensim
     except ImportError as e:
-        raise ImportError('ReferenceEnv needs OpenSim 4.6 (Python 3.11): pip install -e ".[reference]"') from e
+        raise ImportError(
+            'ReferenceEnv needs OpenSim 4.6 (Python 3.11): pip install -e ".[reference]"'
+        ) from e
     return opensim
 
 
@@ -80,7 +82,9 @@ def _add_controller(osim, model):
     brain = osim.PrescribedController()
     for name in MUSCLE_NAMES:
         brain.addActuator(model.getMuscles().get(name))
-        brain.prescribeControlForActuator(name, osim.Constant(0.0))  # 4.6 refuses the (int, Function) overload
+        brain.prescribeControlForActuator(
+            name, osim.Constant(0.0)
+        )  # 4.6 refuses the (int, Function) overload
     model.addController(brain)
     return brain
 
@@ -97,8 +101,9 @@ def _add_obstacle(osim, model, i: int):
     Returns the joint's (x, y) coordinates and the sphere.
     """
     body = osim.Body(f"obstacle_{i}", OBSTACLE_MASS, osim.Vec3(0), osim.Inertia(1, 1, 1e-4, 0, 0, 0))
-    joint = osim.PlanarJoint(f"obstacle_{i}_joint", model.getGround(), osim.Vec3(0), osim.Vec3(0),
-                             body, osim.Vec3(0), osim.Vec3(0))
+    joint = osim.PlanarJoint(
+        f"obstacle_{i}_joint", model.getGround(), osim.Vec3(0), osim.Vec3(0), body, osim.Vec3(0), osim.Vec3(0)
+    )
     for k in range(3):  # rotation, x, y
         joint.upd_coordinates(k).setDefaultLocked(True)
     model.addBody(body)
@@ -127,24 +132,40 @@ class ReferenceEnv:
     ``osim_path``: the original ``gait9dof18musc.osim``; default ``l2r_jax.opensim.original.fetch()``.
     """
 
-    def __init__(self, difficulty: int = 0, max_obstacles: int = 3, quirks_2017: bool = True,
-                 accuracy: float = 1e-3, max_episode_steps: int = 1000, osim_path: str | Path | None = None):
-        self.config = EnvConfig(difficulty=difficulty, max_obstacles=max_obstacles, quirks_2017=quirks_2017,
-                                max_episode_steps=max_episode_steps)
+    def __init__(
+        self,
+        difficulty: int = 0,
+        max_obstacles: int = 3,
+        quirks_2017: bool = True,
+        accuracy: float = 1e-3,
+        max_episode_steps: int = 1000,
+        osim_path: str | Path | None = None,
+    ):
+        self.config = EnvConfig(
+            difficulty=difficulty,
+            max_obstacles=max_obstacles,
+            quirks_2017=quirks_2017,
+            max_episode_steps=max_episode_steps,
+        )
         if not accuracy > 0:
             raise ValueError(f"accuracy must be positive, got {accuracy!r}")
         self.accuracy = accuracy
         osim = self._osim = _import_opensim()
         model = self._model = _load_model(osim, osim_path or original.fetch())
-        self._coordinates = [model.getCoordinateSet().get(i) for i in range(model.getCoordinateSet().getSize())]
+        self._coordinates = [
+            model.getCoordinateSet().get(i) for i in range(model.getCoordinateSet().getSize())
+        ]
         self._observed_coordinates = [model.getCoordinateSet().get(n) for n in PELVIS + LEG_JOINTS]
         self._bodies = [model.getBodySet().get(n) for n in OBSERVED_BODIES]
-        limits = [osim.CoordinateLimitForce.safeDownCast(model.getForceSet().get(i))
-                  for i in range(model.getForceSet().getSize())]
+        limits = [
+            osim.CoordinateLimitForce.safeDownCast(model.getForceSet().get(i))
+            for i in range(model.getForceSet().getSize())
+        ]
         by_coordinate = {f.get_coordinate(): f for f in limits if f is not None}
         self._ligaments = [by_coordinate[n] for n in LEG_JOINTS]
-        self._scaled = [model.getMuscles().get(i) for i in
-                        (LEFT_PSOAS_2017 if quirks_2017 else LEFT_PSOAS, RIGHT_PSOAS)]  # left, right
+        self._scaled = [
+            model.getMuscles().get(i) for i in (LEFT_PSOAS_2017 if quirks_2017 else LEFT_PSOAS, RIGHT_PSOAS)
+        ]  # left, right
         self._max_force = [m.getMaxIsometricForce() for m in self._scaled]  # N
         self._brain = _add_controller(osim, model)
         self.n_slots = num_obstacles(difficulty, max_obstacles)
@@ -184,7 +205,9 @@ class ReferenceEnv:
 
     def _initial_state(self):
         """Write the course into the model's properties, re-initialize the system (about 5 ms)."""
-        for ((x_coord, y_coord), sphere), (x, y, r), active in zip(self._slots, self._obstacles, self._active):
+        for ((x_coord, y_coord), sphere), (x, y, r), active in zip(
+            self._slots, self._obstacles, self._active
+        ):
             x_coord.setDefaultValue(float(x))
             y_coord.setDefaultValue(float(y))
             if not self.config.quirks_2017:
@@ -202,7 +225,9 @@ class ReferenceEnv:
         """One 0.01 s control step with excitations ``action`` (18,); returns (obs, reward, done, info)."""
         u = np.asarray(action, dtype=float).reshape(-1)
         if u.shape != (len(MUSCLE_NAMES),):
-            raise ValueError(f"action must have {len(MUSCLE_NAMES)} excitations, got shape {np.shape(action)}")
+            raise ValueError(
+                f"action must have {len(MUSCLE_NAMES)} excitations, got shape {np.shape(action)}"
+            )
         u = np.clip(np.nan_to_num(u, nan=0.0), 0.0, 1.0)
         for control, value in zip(self._controls, u):
             control.setValue(float(value))
@@ -213,13 +238,20 @@ class ReferenceEnv:
         if not failed:
             self._state = state
         obs = self._observe()
-        fell, done, truncation = episode_end(np, obs[2], self._steps, self.config.max_episode_steps, not failed)
+        fell, done, truncation = episode_end(
+            np, obs[2], self._steps, self.config.max_episode_steps, not failed
+        )
         if failed:
             reward = FAILURE_REWARD
         else:
             reward = float(task_reward(np, obs[1] - pelvis_x, self.ligament_torques())[0])
-        info = {"steps": self._steps, "time": self._state.getTime(), "integrator_failed": failed,
-                "fell": bool(fell), "truncation": bool(truncation)}
+        info = {
+            "steps": self._steps,
+            "time": self._state.getTime(),
+            "integrator_failed": failed,
+            "fell": bool(fell),
+            "truncation": bool(truncation),
+        }
         return obs, float(reward), bool(done), info
 
     def _integrate(self, final_time: float):
@@ -247,8 +279,9 @@ class ReferenceEnv:
         bodies = np.array([b.getPositionInGround(s).to_numpy() for b in self._bodies])
         com = self._model.calcMassCenterPosition(s).to_numpy()
         com_vel = self._model.calcMassCenterVelocity(s).to_numpy()
-        return observation(np, q, qd, bodies, com, com_vel, self._obstacles, self._active,
-                           np.array(self._strength), _LAYOUT)
+        return observation(
+            np, q, qd, bodies, com, com_vel, self._obstacles, self._active, np.array(self._strength), _LAYOUT
+        )
 
     def coordinates(self) -> dict[str, float]:
         """Every generalized coordinate of the human (rad or m), by OpenSim name, obstacles excluded."""
@@ -275,10 +308,13 @@ class OsimStatics:
         model = self._model = _load_model(osim, osim_path or original.fetch())
         self._state = model.initSystem()
         coordinates = model.getCoordinateSet()
-        self._coordinates = {c.getName(): c for c in (coordinates.get(i) for i in range(coordinates.getSize()))}
+        self._coordinates = {
+            c.getName(): c for c in (coordinates.get(i) for i in range(coordinates.getSize()))
+        }
         self._defaults = {n: c.getDefaultValue() for n, c in self._coordinates.items()}
-        self._muscles = {m.getName(): m for m in (model.getMuscles().get(i)
-                                                  for i in range(model.getMuscles().getSize()))}
+        self._muscles = {
+            m.getName(): m for m in (model.getMuscles().get(i) for i in range(model.getMuscles().getSize()))
+        }
         forces = model.getForceSet()
         limits = [osim.CoordinateLimitForce.safeDownCast(forces.get(i)) for i in range(forces.getSize())]
         self._ligaments = {f.get_coordinate(): f for f in limits if f is not None}
@@ -323,7 +359,9 @@ class OsimStatics:
         m = self._pick(self._muscles, muscle, "muscle")
         return self._each(coords, lambda: m.getGeometryPath().getLength(self._state))
 
-    def isometric_tendon_force(self, muscle: str, coords: dict[str, np.ndarray], activation=1.0) -> np.ndarray:
+    def isometric_tendon_force(
+        self, muscle: str, coords: dict[str, np.ndarray], activation=1.0
+    ) -> np.ndarray:
         """Tendon force (N) of ``muscle`` at activation ``activation`` (broadcasts with the poses; every
         other muscle 0.01) after ``equilibrateMuscles`` at zero speed; NaN where equilibrium fails."""
         m = self._pick(self._muscles, muscle, "muscle")
@@ -337,6 +375,7 @@ class OsimStatics:
                 return np.nan
             self._model.realizeDynamics(self._state)
             return m.getTendonForce(self._state)
+
         return self._each(coords, force, activation)
 
     def _each(self, coords, fn, *extra) -> np.ndarray:
@@ -404,8 +443,9 @@ def path_lengths(muscle: str, coords: dict[str, np.ndarray], osim_path=None) -> 
     return _shared(osim_path).path_lengths(muscle, coords)
 
 
-def isometric_tendon_force(muscle: str, coords: dict[str, np.ndarray], activation=1.0,
-                           osim_path=None) -> np.ndarray:
+def isometric_tendon_force(
+    muscle: str, coords: dict[str, np.ndarray], activation=1.0, osim_path=None
+) -> np.ndarray:
     """``OsimStatics.isometric_tendon_force`` (N) on a shared model."""
     return _shared(osim_path).isometric_tendon_force(muscle, coords, activation)
 
@@ -423,9 +463,17 @@ def standing_contact(osim_path=None) -> dict[str, dict[str, np.ndarray]]:
 # -- one muscle alone -----------------------------------------------------------------------
 
 
-def muscle_response(muscle: str, times, excitation_steps, length_offset: float, length_amplitude: float = 0.0,
-                    length_frequency: float = 0.0, accuracy: float = 1e-8, equilibrate: bool = True,
-                    osim_path=None) -> dict[str, np.ndarray]:
+def muscle_response(
+    muscle: str,
+    times,
+    excitation_steps,
+    length_offset: float,
+    length_amplitude: float = 0.0,
+    length_frequency: float = 0.0,
+    accuracy: float = 1e-8,
+    equilibrate: bool = True,
+    osim_path=None,
+) -> dict[str, np.ndarray]:
     """OpenSim 4.6's ``Thelen2003Muscle`` ``muscle`` of the original model, alone: built anew with
     the model's properties between the ground and a block whose slider coordinate prescribes the
     path length L(t) = length_offset + length_amplitude sin(2 pi length_frequency t) (m), excited by
@@ -445,19 +493,38 @@ def muscle_response(muscle: str, times, excitation_steps, length_offset: float, 
     model = osim.Model()
     model.setGravity(osim.Vec3(0))
     block = osim.Body("block", 1.0, osim.Vec3(0), osim.Inertia(1, 1, 1, 0, 0, 0))
-    joint = osim.SliderJoint("slider", model.getGround(), osim.Vec3(0), osim.Vec3(0), block, osim.Vec3(0),
-                             osim.Vec3(0))
+    joint = osim.SliderJoint(
+        "slider", model.getGround(), osim.Vec3(0), osim.Vec3(0), block, osim.Vec3(0), osim.Vec3(0)
+    )
     coordinate = joint.upd_coordinates(0)
     coordinate.setDefaultValue(length_offset)
-    coordinate.setPrescribedFunction(osim.Sine(length_amplitude, 2 * np.pi * length_frequency, 0.0, length_offset))
+    coordinate.setPrescribedFunction(
+        osim.Sine(length_amplitude, 2 * np.pi * length_frequency, 0.0, length_offset)
+    )
     coordinate.setDefaultIsPrescribed(True)
     model.addBody(block)
     model.addJoint(joint)
-    alone = osim.Thelen2003Muscle(muscle, source.getMaxIsometricForce(), source.getOptimalFiberLength(),
-                                  source.getTendonSlackLength(), source.getPennationAngleAtOptimalFiberLength())
-    for prop in ("max_contraction_velocity", "activation_time_constant", "deactivation_time_constant",
-                 "FmaxTendonStrain", "FmaxMuscleStrain", "KshapeActive", "KshapePassive", "Af", "Flen",
-                 "fv_linear_extrap_threshold", "maximum_pennation_angle", "minimum_activation"):
+    alone = osim.Thelen2003Muscle(
+        muscle,
+        source.getMaxIsometricForce(),
+        source.getOptimalFiberLength(),
+        source.getTendonSlackLength(),
+        source.getPennationAngleAtOptimalFiberLength(),
+    )
+    for prop in (
+        "max_contraction_velocity",
+        "activation_time_constant",
+        "deactivation_time_constant",
+        "FmaxTendonStrain",
+        "FmaxMuscleStrain",
+        "KshapeActive",
+        "KshapePassive",
+        "Af",
+        "Flen",
+        "fv_linear_extrap_threshold",
+        "maximum_pennation_angle",
+        "minimum_activation",
+    ):
         getattr(alone, "set_" + prop)(getattr(source, "get_" + prop)())
     alone.setDefaultActivation(source.getDefaultActivation())
     alone.setDefaultFiberLength(source.getDefaultFiberLength())

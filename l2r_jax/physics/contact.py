@@ -43,10 +43,16 @@ class Material:
     transition_velocity: float  # m/s
 
     @classmethod
-    def combine(cls, stiffness1: float, dissipation1: float, stiffness2: float, dissipation2: float,
-                friction1: tuple[float, float, float] = (0.0, 0.0, 0.0),
-                friction2: tuple[float, float, float] | None = None,
-                transition_velocity: float = 0.01) -> Material:
+    def combine(
+        cls,
+        stiffness1: float,
+        dissipation1: float,
+        stiffness2: float,
+        dissipation2: float,
+        friction1: tuple[float, float, float] = (0.0, 0.0, 0.0),
+        friction2: tuple[float, float, float] | None = None,
+        transition_velocity: float = 0.01,
+    ) -> Material:
         """Two surfaces' OpenSim parameters combined: stiffness (N/m^2), dissipation (s/m), and
         (static, dynamic, viscous) friction, each pair of coefficients as 2 a b / (a + b) (0 when
         both are 0); ``friction2`` defaults to ``friction1``."""
@@ -73,8 +79,10 @@ def friction_force(xp, material: Material, normal, slip_speed):
     """Magnitude (N) of the friction against a slip speed |vt| (m/s) >= 0 for normal force ``normal``."""
     vr = slip_speed / material.transition_velocity
     mu_s, mu_d = material.static_friction, material.dynamic_friction
-    return normal * (xp.minimum(vr, 1.0) * (mu_d + 2.0 * (mu_s - mu_d) / (1.0 + vr * vr))
-                     + material.viscous_friction * slip_speed)
+    return normal * (
+        xp.minimum(vr, 1.0) * (mu_d + 2.0 * (mu_s - mu_d) / (1.0 + vr * vr))
+        + material.viscous_friction * slip_speed
+    )
 
 
 def apply_early_return(xp, in_contact, normal):

@@ -50,10 +50,20 @@ PARAMETERS = (
 
 # OpenSim 4.6's defaults for Thelen2003Muscle properties that a model file may leave out.
 DEFAULTS = {
-    "fmax_tendon_strain": 0.04, "fmax_muscle_strain": 0.6, "kshape_active": 0.45, "kshape_passive": 5.0,
-    "af": 0.25, "flen": 1.4, "fv_linear_extrap_threshold": 0.95, "maximum_pennation_angle": math.acos(0.1),
-    "activation_time_constant": 0.015, "deactivation_time_constant": 0.05, "minimum_activation": 0.01,
-    "max_contraction_velocity": 10.0, "default_activation": 0.05, "default_fiber_length": 0.1,
+    "fmax_tendon_strain": 0.04,
+    "fmax_muscle_strain": 0.6,
+    "kshape_active": 0.45,
+    "kshape_passive": 5.0,
+    "af": 0.25,
+    "flen": 1.4,
+    "fv_linear_extrap_threshold": 0.95,
+    "maximum_pennation_angle": math.acos(0.1),
+    "activation_time_constant": 0.015,
+    "deactivation_time_constant": 0.05,
+    "minimum_activation": 0.01,
+    "max_contraction_velocity": 10.0,
+    "default_activation": 0.05,
+    "default_fiber_length": 0.1,
 }
 
 
@@ -86,26 +96,40 @@ class Thelen2003:
         for name in PARAMETERS:
             value = np.asarray(getattr(self, name), dtype=np.float64)
             if value.ndim != 1 or (n is not None and value.shape[0] != n):
-                raise ValueError(f"muscle parameter {name} must be a 1-D array of one value per muscle, "
-                                 f"got shape {value.shape}")
+                raise ValueError(
+                    f"muscle parameter {name} must be a 1-D array of one value per muscle, "
+                    f"got shape {value.shape}"
+                )
             if not np.all(np.isfinite(value)):
                 raise ValueError(f"muscle parameter {name} has non-finite values: {value}")
             n = value.shape[0]
             object.__setattr__(self, name, value)
-        for name in ("max_isometric_force", "optimal_fiber_length", "tendon_slack_length",
-                     "max_contraction_velocity", "activation_time_constant", "deactivation_time_constant",
-                     "fmax_tendon_strain", "fmax_muscle_strain", "kshape_active", "af"):
+        for name in (
+            "max_isometric_force",
+            "optimal_fiber_length",
+            "tendon_slack_length",
+            "max_contraction_velocity",
+            "activation_time_constant",
+            "deactivation_time_constant",
+            "fmax_tendon_strain",
+            "fmax_muscle_strain",
+            "kshape_active",
+            "af",
+        ):
             if np.any(getattr(self, name) <= 0):
                 raise ValueError(f"muscle parameter {name} must be positive, got {getattr(self, name)}")
         if np.any(self.flen <= 1):
             raise ValueError(f"muscle parameter flen must exceed 1, got {self.flen}")
         if np.any((self.minimum_activation < 0.01) | (self.minimum_activation >= 1)):
-            raise ValueError(f"minimum_activation must be in [0.01, 1) as OpenSim requires, got "
-                             f"{self.minimum_activation}")
+            raise ValueError(
+                f"minimum_activation must be in [0.01, 1) as OpenSim requires, got {self.minimum_activation}"
+            )
         if np.any((self.pennation_angle < 0) | (self.pennation_angle >= np.pi / 2)):
             raise ValueError(f"pennation_angle must be in [0, pi/2), got {self.pennation_angle}")
         if np.any((self.maximum_pennation_angle < 0) | (self.maximum_pennation_angle > np.pi / 2)):
-            raise ValueError(f"maximum_pennation_angle must be in [0, pi/2], got {self.maximum_pennation_angle}")
+            raise ValueError(
+                f"maximum_pennation_angle must be in [0, pi/2], got {self.maximum_pennation_angle}"
+            )
 
     @classmethod
     def from_rows(cls, rows) -> Thelen2003:
@@ -137,8 +161,11 @@ class Thelen2003:
         The test is on the maximum pennation angle, not the muscle's: an unpennated muscle
         (glut_max) with the default maximum has a minimum fiber length of 0."""
         pennated = self.maximum_pennation_angle > 1e-14  # SimTK::SignificantReal
-        return np.where(pennated, self.fiber_height / np.where(pennated, np.sin(self.maximum_pennation_angle), 1.0),
-                        0.01 * self.optimal_fiber_length)
+        return np.where(
+            pennated,
+            self.fiber_height / np.where(pennated, np.sin(self.maximum_pennation_angle), 1.0),
+            0.01 * self.optimal_fiber_length,
+        )
 
     @functools.cached_property
     def toe_strain(self) -> np.ndarray:
@@ -239,9 +266,14 @@ def tendon_force_multiplier(xp, p: Thelen2003, strain):
     toe_exp = xp.exp(K_TOE * xp.minimum(strain, toe_strain) / toe_strain)
     toe_scale = F_TOE / (math.exp(K_TOE) - 1.0)
     beyond, taut = strain > toe_strain, strain > 0.0
-    force = xp.where(beyond, p.linear_stiffness * (strain - toe_strain) + F_TOE,
-                     xp.where(taut, toe_scale * (toe_exp - 1.0), 0.0))
-    slope = xp.where(beyond, p.linear_stiffness, xp.where(taut, toe_scale * K_TOE / toe_strain * toe_exp, 0.0))
+    force = xp.where(
+        beyond,
+        p.linear_stiffness * (strain - toe_strain) + F_TOE,
+        xp.where(taut, toe_scale * (toe_exp - 1.0), 0.0),
+    )
+    slope = xp.where(
+        beyond, p.linear_stiffness, xp.where(taut, toe_scale * K_TOE / toe_strain * toe_exp, 0.0)
+    )
     return force, slope
 
 
@@ -278,11 +310,16 @@ def force_velocity_inverse(xp, p: Thelen2003, fv):
     d_concentric = concentric_slope0 / (1.0 + fc / p.af) ** 2
     eccentric_g = (fe - 1.0) / (eccentric * (p.flen - fe))
     d_eccentric = (p.flen - 1.0) / (eccentric * (p.flen - fe) ** 2)
-    g = xp.where(fv <= 0.0, -1.0 + concentric_slope0 * fv,
-                 xp.where(fv <= 1.0, concentric,
-                          xp.where(fv < f_end, eccentric_g, g_end + slope_end * (fv - f_end))))
-    dg = xp.where(fv <= 0.0, concentric_slope0, xp.where(fv <= 1.0, d_concentric,
-                                                           xp.where(fv < f_end, d_eccentric, slope_end)))
+    g = xp.where(
+        fv <= 0.0,
+        -1.0 + concentric_slope0 * fv,
+        xp.where(fv <= 1.0, concentric, xp.where(fv < f_end, eccentric_g, g_end + slope_end * (fv - f_end))),
+    )
+    dg = xp.where(
+        fv <= 0.0,
+        concentric_slope0,
+        xp.where(fv <= 1.0, d_concentric, xp.where(fv < f_end, d_eccentric, slope_end)),
+    )
     return g, dg
 
 
@@ -307,7 +344,9 @@ def fiber_velocity(xp, p: Thelen2003, activation, fiber_length, mt_length):
     f_al, d_f_al = active_force_length(xp, p, length / l_opt)
     # fv = A / (a f_AL) with A = f_SE / cos(phi) - f_PE, and its slope in l
     active_force = f_se / cos_phi - f_pe
-    d_active = -d_f_se * d_along / (p.tendon_slack_length * cos_phi) - f_se * d_cos / cos_phi ** 2 - d_f_pe / l_opt
+    d_active = (
+        -d_f_se * d_along / (p.tendon_slack_length * cos_phi) - f_se * d_cos / cos_phi**2 - d_f_pe / l_opt
+    )
     afl = a * f_al
     fv = active_force / afl
     d_fv = (d_active - fv * a * d_f_al / l_opt) / afl

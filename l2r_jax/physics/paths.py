@@ -74,9 +74,13 @@ class MusclePath:
         """The stored numeric data: ``path:M`` (degree, pieces, breaks), then one ``path:M:k`` per
         piece k (lower, upper, length coefficients, arm corrections); MuJoCo's XML reader takes
         at most 500 values per numeric."""
-        return [np.concatenate([[self.degree, len(self.lower)], self.breaks]),
-                *(np.concatenate([lo, hi, c, a.ravel()])
-                  for lo, hi, c, a in zip(self.lower, self.upper, self.length, self.arm_correction))]
+        return [
+            np.concatenate([[self.degree, len(self.lower)], self.breaks]),
+            *(
+                np.concatenate([lo, hi, c, a.ravel()])
+                for lo, hi, c, a in zip(self.lower, self.upper, self.length, self.arm_correction)
+            ),
+        ]
 
     @classmethod
     def parse(cls, coordinates: tuple[str, ...], switch: str | None, numerics: list) -> MusclePath:
@@ -88,8 +92,16 @@ class MusclePath:
         if len(pieces) != k or head.size != k + 1 or any(p.size != 2 * v + m + v * m for p in pieces):
             raise ValueError(f"path data of {coordinates} do not hold {k} pieces of degree {degree}")
         pieces = np.stack(pieces)
-        return cls(coordinates, switch, degree, head[2:], pieces[:, :v], pieces[:, v:2 * v],
-                   pieces[:, 2 * v:2 * v + m], pieces[:, 2 * v + m:].reshape(k, v, m))
+        return cls(
+            coordinates,
+            switch,
+            degree,
+            head[2:],
+            pieces[:, :v],
+            pieces[:, v : 2 * v],
+            pieces[:, 2 * v : 2 * v + m],
+            pieces[:, 2 * v + m :].reshape(k, v, m),
+        )
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -115,22 +127,31 @@ class PathGroup:
         table = exponents(v, degree)
         row = {tuple(e): i for i, e in enumerate(table.tolist())}
         g, m = len(paths), len(table)
-        derivative = np.zeros((v, m, m))  # in scaled variable w: x^e -> e_w x^(e - 1_w), on coefficient vectors
+        derivative = np.zeros(
+            (v, m, m)
+        )  # in scaled variable w: x^e -> e_w x^(e - 1_w), on coefficient vectors
         for j, e in enumerate(table.tolist()):
             for w in range(v):
                 if e[w]:
-                    derivative[w, row[tuple(e[:w]) + (e[w] - 1,) + tuple(e[w + 1:])], j] = e[w]
-        out = dict(variable=np.zeros((g, v), np.int64), switch=np.zeros(g, np.int64), breaks=np.full((g, k - 1), np.inf),
-                   centre=np.zeros((g, k, v)), half_width=np.ones((g, k, v)), coefficients=np.zeros((g, k, 1 + 2 * v, m)))
+                    derivative[w, row[tuple(e[:w]) + (e[w] - 1,) + tuple(e[w + 1 :])], j] = e[w]
+        out = dict(
+            variable=np.zeros((g, v), np.int64),
+            switch=np.zeros(g, np.int64),
+            breaks=np.full((g, k - 1), np.inf),
+            centre=np.zeros((g, k, v)),
+            half_width=np.ones((g, k, v)),
+            coefficients=np.zeros((g, k, 1 + 2 * v, m)),
+        )
         for i, p in enumerate(paths):
             try:
                 out["variable"][i] = [LEG_JOINTS.index(c) for c in p.coordinates]
                 out["switch"][i] = LEG_JOINTS.index(p.switch) if p.switch is not None else 0
             except ValueError as e:
-                raise ValueError(f"path coordinates {p.coordinates} / switch {p.switch} must be among "
-                                 f"{LEG_JOINTS}") from e
+                raise ValueError(
+                    f"path coordinates {p.coordinates} / switch {p.switch} must be among {LEG_JOINTS}"
+                ) from e
             kp = len(p.breaks) + 1
-            out["breaks"][i, :kp - 1] = p.breaks
+            out["breaks"][i, : kp - 1] = p.breaks
             cols = [row[tuple(e)] for e in exponents(v, p.degree).tolist()]
             for j in range(k):
                 src = min(j, kp - 1)  # pieces beyond the muscle's own are never selected
@@ -138,8 +159,8 @@ class PathGroup:
                 out["half_width"][i, j] = (p.upper[src] - p.lower[src]) / 2
                 coef = out["coefficients"][i, j]
                 coef[0, cols] = p.length[src]
-                coef[1:1 + v] = coef[0] @ derivative.transpose(0, 2, 1)
-                coef[1 + v:][:, cols] = p.arm_correction[src]
+                coef[1 : 1 + v] = coef[0] @ derivative.transpose(0, 2, 1)
+                coef[1 + v :][:, cols] = p.arm_correction[src]
         return cls(np.asarray(indices), exponents=table, **out)
 
 
@@ -189,15 +210,17 @@ def _group_lengths_and_arms(xp, group: PathGroup, q):
     centre, half = pick(group.centre), pick(group.half_width)
     x = (q[..., group.variable] - centre) / half  # (..., g, V)
     inside = xp.clip(x, -1.0, 1.0)
-    powers = xp.concatenate([xp.ones_like(inside)[..., None],
-                             xp.cumprod(xp.repeat(inside[..., None], degree, axis=-1), axis=-1)], axis=-1)
+    powers = xp.concatenate(
+        [xp.ones_like(inside)[..., None], xp.cumprod(xp.repeat(inside[..., None], degree, axis=-1), axis=-1)],
+        axis=-1,
+    )
     monomial = powers[..., 0, group.exponents[:, 0]]
     for v in range(1, n_vars):
         monomial = monomial * powers[..., v, group.exponents[:, v]]  # (..., g, M)
     values = xp.einsum("...jm,...m->...j", pick(group.coefficients), monomial)  # (..., g, 1 + 2V)
-    slope = values[..., 1:1 + n_vars]
+    slope = values[..., 1 : 1 + n_vars]
     length = values[..., 0] + xp.sum(slope * (x - inside), axis=-1)  # linear beyond the box
-    return length, -slope / half + values[..., 1 + n_vars:]
+    return length, -slope / half + values[..., 1 + n_vars :]
 
 
 def lengths_and_arms(xp, paths: PathPolynomials, q):
@@ -210,9 +233,13 @@ def lengths_and_arms(xp, paths: PathPolynomials, q):
         length, arm = _group_lengths_and_arms(xp, group, q)
         lengths.append(length)
         pad = v - arm.shape[-1]
-        arms.append(xp.concatenate([arm, xp.zeros(arm.shape[:-1] + (pad,), arm.dtype)], axis=-1) if pad else arm)
-    return (xp.concatenate(lengths, axis=-1)[..., paths.order],
-            xp.concatenate(arms, axis=-2)[..., paths.order, :])
+        arms.append(
+            xp.concatenate([arm, xp.zeros(arm.shape[:-1] + (pad,), arm.dtype)], axis=-1) if pad else arm
+        )
+    return (
+        xp.concatenate(lengths, axis=-1)[..., paths.order],
+        xp.concatenate(arms, axis=-2)[..., paths.order, :],
+    )
 
 
 def generalized_forces(xp, paths: PathPolynomials, tension, arms):

@@ -85,20 +85,32 @@ class Physics:
     reset_impulse: np.ndarray  # (18, 6) N m s on the leg joints per unit strength of each muscle
 
     @classmethod
-    def from_model(cls, m: mujoco.MjModel, newton_iterations: int = NEWTON_ITERATIONS,
-                   transient_seconds: float = TRANSIENT_SECONDS) -> Physics:
+    def from_model(
+        cls,
+        m: mujoco.MjModel,
+        newton_iterations: int = NEWTON_ITERATIONS,
+        transient_seconds: float = TRANSIENT_SECONDS,
+    ) -> Physics:
         """Read the muscles, paths and contact materials the converter stored in the MJCF's custom
         data; integrate at ``m.opt.timestep`` with ``newton_iterations`` per fiber step and the reset
         transient over ``transient_seconds`` (0: none, the fibers start at their default length)."""
         if type(newton_iterations) is not int or newton_iterations < 1:
             raise ValueError(f"newton_iterations must be an int >= 1, got {newton_iterations!r}")
         if not 0.0 <= transient_seconds < m.opt.timestep:
-            raise ValueError(f"transient_seconds must be in [0, timestep {m.opt.timestep} s), got {transient_seconds!r}")
-        muscles = muscle.Thelen2003.from_rows(np.stack([custom_numeric(m, f"muscle:{n}") for n in MUSCLE_NAMES]))
+            raise ValueError(
+                f"transient_seconds must be in [0, timestep {m.opt.timestep} s), got {transient_seconds!r}"
+            )
+        muscles = muscle.Thelen2003.from_rows(
+            np.stack([custom_numeric(m, f"muscle:{n}") for n in MUSCLE_NAMES])
+        )
         path = paths.PathPolynomials.from_paths([_path(m, n) for n in MUSCLE_NAMES])
         ground, obstacle = (_material(custom_numeric(m, f"hunt_crossley:{n}")) for n in ("foot", "obstacle"))
-        if m.nq != m.nv or np.any((m.jnt_type != mujoco.mjtJoint.mjJNT_HINGE) & (m.jnt_type != mujoco.mjtJoint.mjJNT_SLIDE)):
-            raise ValueError("the OpenSim-like physics integrates q' = q + h v: every joint must be a hinge or a slide")
+        if m.nq != m.nv or np.any(
+            (m.jnt_type != mujoco.mjtJoint.mjJNT_HINGE) & (m.jnt_type != mujoco.mjtJoint.mjJNT_SLIDE)
+        ):
+            raise ValueError(
+                "the OpenSim-like physics integrates q' = q + h v: every joint must be a hinge or a slide"
+            )
         joints = [mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, n) for n in LEG_JOINTS]
         geoms = np.array([mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, n) for n in FOOT_SPHERES])
         if min(joints) < 0 or geoms.min() < 0:
@@ -107,12 +119,28 @@ class Physics:
         keyframe = m.key_qpos[0] if m.nkey else m.qpos0
         fiber, impulse = reset_transient(muscles, path, keyframe[leg_qpos], transient_seconds)
         bodies = m.geom_bodyid[geoms].copy()
-        dofs = np.array([[_ancestor(m, m.dof_bodyid[j], b) for j in range(m.nv)] for b in bodies], dtype=np.float64)
+        dofs = np.array(
+            [[_ancestor(m, m.dof_bodyid[j], b) for j in range(m.nv)] for b in bodies], dtype=np.float64
+        )
         if len(set(m.body_rootid[bodies])) != 1:
             raise ValueError("the foot spheres must hang from one root body")
-        return cls(muscles, path, ground, obstacle, leg_qpos, m.jnt_dofadr[joints].copy(), geoms, bodies,
-                   m.geom_size[geoms, 0].copy(), dofs, int(m.body_rootid[bodies[0]]), float(m.opt.timestep),
-                   newton_iterations, fiber, impulse)
+        return cls(
+            muscles,
+            path,
+            ground,
+            obstacle,
+            leg_qpos,
+            m.jnt_dofadr[joints].copy(),
+            geoms,
+            bodies,
+            m.geom_size[geoms, 0].copy(),
+            dofs,
+            int(m.body_rootid[bodies[0]]),
+            float(m.opt.timestep),
+            newton_iterations,
+            fiber,
+            impulse,
+        )
 
     def initial_userdata(self, strength_scale) -> np.ndarray:
         """(USERDATA_SIZE,) the muscle state after a 2017 reset; ``strength_scale``: (18,) multipliers
@@ -137,20 +165,25 @@ def _path(m: mujoco.MjModel, name: str) -> paths.MusclePath:
     switch = custom_text(m, f"path_switch:{name}")
     head = custom_numeric(m, f"path:{name}")
     pieces = [custom_numeric(m, f"path:{name}:{k}") for k in range(int(head[1]))]
-    return paths.MusclePath.parse(tuple(custom_text(m, f"path_coordinates:{name}").split()),
-                                  None if switch == paths.NO_SWITCH else switch, [head, *pieces])
+    return paths.MusclePath.parse(
+        tuple(custom_text(m, f"path_coordinates:{name}").split()),
+        None if switch == paths.NO_SWITCH else switch,
+        [head, *pieces],
+    )
 
 
 def _material(values) -> contact.Material:
     """Both surfaces of a contact pair with one OpenSim parameter row (stiffness, dissipation,
     static, dynamic, viscous friction, transition velocity), as a HuntCrossleyForce gives them."""
     stiffness, dissipation, *friction, transition = values
-    return contact.Material.combine(stiffness, dissipation, stiffness, dissipation, tuple(friction),
-                                    transition_velocity=transition)
+    return contact.Material.combine(
+        stiffness, dissipation, stiffness, dissipation, tuple(friction), transition_velocity=transition
+    )
 
 
-def reset_transient(p: muscle.Thelen2003, path: paths.PathPolynomials, q_leg: np.ndarray,
-                    seconds: float = TRANSIENT_SECONDS):
+def reset_transient(
+    p: muscle.Thelen2003, path: paths.PathPolynomials, q_leg: np.ndarray, seconds: float = TRANSIENT_SECONDS
+):
     """(fiber lengths (18,) m, impulse (18, 6) N m s per unit strength) of the muscles' relaxation
     from their default state at leg pose ``q_leg`` over ``seconds``, the skeleton held and the
     activation at its default: backward Euler on a geometric grid (float64, numpy)."""
@@ -161,21 +194,39 @@ def reset_transient(p: muscle.Thelen2003, path: paths.PathPolynomials, q_leg: np
     impulse_per_fmax = np.zeros(p.size)
     for dt in np.diff(edges) if seconds > 0 else ():
         new, _ = muscle.implicit_fiber_step(np, p, a, fiber, length, dt, np.zeros(p.size), 8)
-        impulse_per_fmax += 0.5 * dt * (muscle.tendon_force_per_fmax(np, p, fiber, length)
-                                        + muscle.tendon_force_per_fmax(np, p, new, length))
+        impulse_per_fmax += (
+            0.5
+            * dt
+            * (
+                muscle.tendon_force_per_fmax(np, p, fiber, length)
+                + muscle.tendon_force_per_fmax(np, p, new, length)
+            )
+        )
         fiber = new
-    per_muscle = (impulse_per_fmax * p.max_isometric_force)[:, None, None] * arms[:, :, None] * path.to_coordinates
+    per_muscle = (
+        (impulse_per_fmax * p.max_isometric_force)[:, None, None] * arms[:, :, None] * path.to_coordinates
+    )
     return fiber, per_muscle.sum(axis=1)
 
 
-def advance_muscles(xp, p: muscle.Thelen2003, excitation, activation, fiber_length, fiber_velocity, end_length,
-                    h: float, newton_iterations: int):
+def advance_muscles(
+    xp,
+    p: muscle.Thelen2003,
+    excitation,
+    activation,
+    fiber_length,
+    fiber_velocity,
+    end_length,
+    h: float,
+    newton_iterations: int,
+):
     """(activation, fiber length (m), fiber velocity (m/s)) after a physics step of h (s): the
     activation by a Runge-Kutta step, then the fiber by a backward Euler step at that activation
     and the path length ``end_length`` (m) of the step's end, from the last step's velocity."""
     activation = muscle.activation_step(xp, p, excitation, activation, h)
-    fiber, velocity = muscle.implicit_fiber_step(xp, p, activation, fiber_length, end_length, h, fiber_velocity,
-                                                 newton_iterations)
+    fiber, velocity = muscle.implicit_fiber_step(
+        xp, p, activation, fiber_length, end_length, h, fiber_velocity, newton_iterations
+    )
     return activation, fiber, velocity
 
 
@@ -188,8 +239,16 @@ def muscle_step(xp, phys: Physics, excitation, userdata, q_leg, qd_leg, strength
     lengthening = -xp.sum(arms * qd_leg[..., phys.paths.variable], axis=-1)  # dL/dt (m/s)
     end_length = length + h * lengthening
     activation, fiber, velocity = advance_muscles(
-        xp, p, excitation, userdata[..., ACTIVATION], userdata[..., FIBER_LENGTH], userdata[..., FIBER_VELOCITY],
-        end_length, h, phys.newton_iterations)
+        xp,
+        p,
+        excitation,
+        userdata[..., ACTIVATION],
+        userdata[..., FIBER_LENGTH],
+        userdata[..., FIBER_VELOCITY],
+        end_length,
+        h,
+        phys.newton_iterations,
+    )
     tension = muscle.tendon_force(xp, p, fiber, end_length, strength_scale)
     pending = userdata[..., PENDING_IMPULSE]
     forces = paths.generalized_forces(xp, phys.paths, tension, arms) + pending / h
@@ -213,11 +272,13 @@ def contact_forces(xp, phys: Physics, centres, jac, qvel, obstacles=None, obstac
     spheres' contacts: the ground, and the obstacles (..., k, 2) centres of radius (..., k) when
     given. centres: (..., 4, 3) sphere centres; jac: (..., 4, 3, nv) rows x, y, omega_z of each
     sphere's body Jacobian at its centre."""
-    force, damping, stiffness, _ = contact.ground_contacts(xp, phys.ground, centres, phys.sphere_radius, jac, qvel,
-                                                           FOOT_SETS)
+    force, damping, stiffness, _ = contact.ground_contacts(
+        xp, phys.ground, centres, phys.sphere_radius, jac, qvel, FOOT_SETS
+    )
     if obstacles is not None and obstacles.shape[-2]:
-        f, d, k = contact.obstacle_contacts(xp, phys.obstacle, centres, phys.sphere_radius, jac, qvel, obstacles,
-                                            obstacle_radius)
+        f, d, k = contact.obstacle_contacts(
+            xp, phys.obstacle, centres, phys.sphere_radius, jac, qvel, obstacles, obstacle_radius
+        )
         force, damping, stiffness = force + f, damping + d, stiffness + k
     return force, damping, stiffness
 

@@ -16,8 +16,9 @@ def open_manager(cfg: TrainConfig, run_dir: Path):
     """The run's Orbax manager and the step to resume from (None for a new run)."""
     import orbax.checkpoint as ocp
 
-    manager = ocp.CheckpointManager((run_dir / "checkpoints").absolute(),
-                                    options=ocp.CheckpointManagerOptions(max_to_keep=3, create=True))
+    manager = ocp.CheckpointManager(
+        (run_dir / "checkpoints").absolute(), options=ocp.CheckpointManagerOptions(max_to_keep=3, create=True)
+    )
     resume_step = manager.latest_step() if cfg.resume is not None else None
     if cfg.resume is not None and resume_step is None:
         manager.close()
@@ -42,8 +43,11 @@ def restore(manager, steps: int, init):
 
 def pack(tree) -> dict:
     """The non-empty leaves of a pytree by index (Orbax refuses zero-size arrays; MJX has some)."""
-    return {str(i): jnp.asarray(x) if isinstance(x, float) else x  # brax's normalizer has a float leaf
-            for i, x in enumerate(jax.tree.leaves(tree)) if np.size(x)}
+    return {
+        str(i): jnp.asarray(x) if isinstance(x, float) else x  # brax's normalizer has a float leaf
+        for i, x in enumerate(jax.tree.leaves(tree))
+        if np.size(x)
+    }
 
 
 def unpack(packed: dict, template):
@@ -52,6 +56,12 @@ def unpack(packed: dict, template):
     that the resumed epoch is the same executable, found in the compile cache."""
     leaves, tree = jax.tree.flatten(template)
     device = jax.sharding.SingleDeviceSharding(jax.devices()[0])
-    return jax.tree.unflatten(tree, [packed[str(i)] if np.size(x) else
-                                     jax.device_put(jnp.zeros(x.shape, x.dtype), getattr(x, "sharding", None) or device)
-                                     for i, x in enumerate(leaves)])
+    return jax.tree.unflatten(
+        tree,
+        [
+            packed[str(i)]
+            if np.size(x)
+            else jax.device_put(jnp.zeros(x.shape, x.dtype), getattr(x, "sharding", None) or device)
+            for i, x in enumerate(leaves)
+        ],
+    )

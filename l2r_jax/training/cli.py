@@ -52,7 +52,12 @@ for name, preset in PRESETS.items():
 cs.store(name="train", node=_editable(OmegaConf.structured(Schema)))
 
 # No Hydra output folders or log files: the run directory is ours (run_dir).
-HYDRA_DEFAULTS = ["hydra.run.dir=.", "hydra.output_subdir=null", "hydra/job_logging=none", "hydra/hydra_logging=none"]
+HYDRA_DEFAULTS = [
+    "hydra.run.dir=.",
+    "hydra.output_subdir=null",
+    "hydra/job_logging=none",
+    "hydra/hydra_logging=none",
+]
 
 
 # Settings of one launch, never taken from the resumed run's config.json.
@@ -66,7 +71,9 @@ def with_run_settings(overrides: list[str]) -> list[str]:
     ``algo=`` given drops the run's algorithm settings; ``algo.<field>=`` only that field's."""
     pairs = [(key, value) for key, _, value in (o.partition("=") for o in overrides)]
     given = {key.lstrip("+~"): value for key, value in pairs}
-    resume = {key.lstrip("+"): value for key, value in pairs}.get("resume")  # ~resume deletes, resumes nothing
+    resume = {key.lstrip("+"): value for key, value in pairs}.get(
+        "resume"
+    )  # ~resume deletes, resumes nothing
     if not resume or not (Path(resume) / "config.json").is_file():
         return list(overrides)  # loop.train names what is missing
     saved = config.saved_config(resume)
@@ -77,7 +84,9 @@ def with_run_settings(overrides: list[str]) -> list[str]:
         if key == "algo":
             names = [n for n, p in PRESETS.items() if {f.name for f in dataclasses.fields(p)} == set(value)]
             if not names:
-                raise ValueError(f"resume={resume}: config.json's algo settings match no algorithm: {sorted(value)}")
+                raise ValueError(
+                    f"resume={resume}: config.json's algo settings match no algorithm: {sorted(value)}"
+                )
             run.append(f"algo={names[0]}")
         if isinstance(value, dict):
             run += [f"{key}.{k}={_override_value(v)}" for k, v in value.items() if f"{key}.{k}" not in given]

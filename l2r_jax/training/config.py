@@ -28,16 +28,22 @@ class DistributedSettings:
 
     def __post_init__(self):
         if self.num_processes < 1 or not 0 <= self.process_id < self.num_processes:
-            raise ValueError(f"distributed.process_id={self.process_id} must be in [0, distributed.num_processes="
-                             f"{self.num_processes})")
+            raise ValueError(
+                f"distributed.process_id={self.process_id} must be in [0, distributed.num_processes="
+                f"{self.num_processes})"
+            )
         if self.num_processes > 1 and not self.coordinator_address:
-            raise ValueError("distributed.coordinator_address (host:port of process 0) is needed with "
-                             f"distributed.num_processes={self.num_processes}")
+            raise ValueError(
+                "distributed.coordinator_address (host:port of process 0) is needed with "
+                f"distributed.num_processes={self.num_processes}"
+            )
 
 
 @dataclasses.dataclass(frozen=True)
 class TrainConfig:
-    algo: Any = dataclasses.field(default_factory=lambda: ddpg.PRESETS["ddpg_report"])  # an algorithm's config
+    algo: Any = dataclasses.field(
+        default_factory=lambda: ddpg.PRESETS["ddpg_report"]
+    )  # an algorithm's config
     # the env trained on (train.py's env.* keys); TRAIN_OBS observations unless told otherwise
     env: EnvConfig = dataclasses.field(default_factory=lambda: EnvConfig(obs=TRAIN_OBS))
     num_envs: int = 16
@@ -65,7 +71,14 @@ class TrainConfig:
 
     def __post_init__(self):
         check_matmul_precision("network_precision", self.network_precision)
-        for name in ("num_envs", "total_steps", "steps_per_epoch", "checkpoint_every", "eval_every", "eval_envs"):
+        for name in (
+            "num_envs",
+            "total_steps",
+            "steps_per_epoch",
+            "checkpoint_every",
+            "eval_every",
+            "eval_envs",
+        ):
             if getattr(self, name) < 1:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
         if self.num_devices < 0:
@@ -79,14 +92,20 @@ class TrainConfig:
             raise ValueError(f"max_minutes must be >= 0 (or null: no limit), got {self.max_minutes}")
         if self.distributed.num_processes > 1:
             if self.run_dir is None and self.resume is None:
-                raise ValueError("run_dir must be given (the same shared folder) when training across processes")
+                raise ValueError(
+                    "run_dir must be given (the same shared folder) when training across processes"
+                )
             if isinstance(self.algo, ppo.PPOConfig):
-                raise ValueError("algo=ppo across processes is not supported: brax 0.14.2 calls back (logging, "
-                                 "checkpoints) on process 0 only; use one host (all its GPUs)")
+                raise ValueError(
+                    "algo=ppo across processes is not supported: brax 0.14.2 calls back (logging, "
+                    "checkpoints) on process 0 only; use one host (all its GPUs)"
+                )
         if isinstance(self.algo, ppo.PPOConfig):
             self.algo.check_num_envs(self.num_envs)
         if self.resume is not None and self.run_dir is not None and Path(self.run_dir) != Path(self.resume):
-            raise ValueError(f"resume={self.resume} continues that run in place; run_dir={self.run_dir} differs")
+            raise ValueError(
+                f"resume={self.resume} continues that run in place; run_dir={self.run_dir} differs"
+            )
 
     def devices(self) -> int:
         """The number of devices the run uses (``num_devices``, or all visible ones)."""
@@ -98,7 +117,11 @@ class TrainConfig:
         return self.num_envs * self.steps_per_epoch
 
 
-ALGORITHMS = {"ddpg": (ddpg.DDPGConfig, ddpg.DDPG), "naf": (naf.NAFConfig, naf.NAF), "ppo": (ppo.PPOConfig, None)}
+ALGORITHMS = {
+    "ddpg": (ddpg.DDPGConfig, ddpg.DDPG),
+    "naf": (naf.NAFConfig, naf.NAF),
+    "ppo": (ppo.PPOConfig, None),
+}
 
 
 def algorithm_name(algo_cfg) -> str:
@@ -125,8 +148,12 @@ def saved_config(run_dir: str | Path) -> dict[str, Any]:
     one device, JAX's default matmul precision for the networks, noise-free evaluations, the env
     settings of ``EnvConfig.from_saved`` (MuJoCo's own physics at JAX's precision, ...), and for
     DDPG and NAF (an ``algo`` with ``ou_sigma``) ``OFFPOLICY_ADDED``."""
-    saved = {"devices": 1, "network_precision": "default", "eval_action_noise": 0.0,
-             **json.loads((Path(run_dir) / "config.json").read_text())}
+    saved = {
+        "devices": 1,
+        "network_precision": "default",
+        "eval_action_noise": 0.0,
+        **json.loads((Path(run_dir) / "config.json").read_text()),
+    }
     saved["env"] = {**ENV_CONFIG_BEFORE, **saved.get("env", {})}
     EnvConfig.from_saved({"obs": TRAIN_OBS, **saved["env"]})  # ValueError on an unknown or bad setting
     if "ou_sigma" in saved.get("algo", {}):

@@ -18,8 +18,15 @@ def eval_metric_names(episode_steps: tuple[int, ...] = EPISODE_STEPS) -> list[st
     return [f"eval/{kind}_{t}" for t in episode_steps for kind in ("distance_m", "steps")]
 
 
-def make_episodes(env: Env, act: Callable[[Any, jax.Array], jax.Array], num_envs: int, seed: int,
-                  frame_skip: int = 1, episode_steps: tuple[int, ...] = EPISODE_STEPS, action_noise: float = 0.0):
+def make_episodes(
+    env: Env,
+    act: Callable[[Any, jax.Array], jax.Array],
+    num_envs: int,
+    seed: int,
+    frame_skip: int = 1,
+    episode_steps: tuple[int, ...] = EPISODE_STEPS,
+    action_noise: float = 0.0,
+):
     """Jitted ``episodes(params) -> {T: (distance_m [num_envs], steps [num_envs])}``: ``num_envs``
     episodes from the same courses every call (drawn from ``seed``), ``act(params, raw_obs)``
     deterministic, ``env`` without auto-reset. Per T in ``episode_steps``: each episode's pelvis
@@ -61,8 +68,15 @@ def make_episodes(env: Env, act: Callable[[Any, jax.Array], jax.Array], num_envs
     return jax.jit(episodes)
 
 
-def make_evaluate(env: Env, act: Callable[[Any, jax.Array], jax.Array], num_envs: int, seed: int,
-                  frame_skip: int = 1, episode_steps: tuple[int, ...] = EPISODE_STEPS, action_noise: float = 0.0):
+def make_evaluate(
+    env: Env,
+    act: Callable[[Any, jax.Array], jax.Array],
+    num_envs: int,
+    seed: int,
+    frame_skip: int = 1,
+    episode_steps: tuple[int, ...] = EPISODE_STEPS,
+    action_noise: float = 0.0,
+):
     """Jitted ``evaluate(params) -> metrics``: the means over ``make_episodes``' episodes.
 
     Metrics per T in ``episode_steps``: ``eval/distance_m_T`` (mean pelvis progress, m, until the

@@ -39,5 +39,9 @@ class StopOnSignal:
             signal.raise_signal(signum)
             return
         self.signum = signum
-        print(f"\n{signal.Signals(signum).name}: stopping after this epoch (evaluation, checkpoint, policy files); "
-              f"send it again to stop at once", file=sys.stderr, flush=True)
+        print(
+            f"\n{signal.Signals(signum).name}: stopping after this epoch (evaluation, checkpoint, policy files); "
+            f"send it again to stop at once",
+            file=sys.stderr,
+            flush=True,
+        )

@@ -25,7 +25,7 @@ class RunLog:
         rows = []
         if resume_step is not None and self.path.exists():
             text = self.path.read_text()
-            complete = text[:text.rfind("\n") + 1]  # a run killed mid-write leaves a partial last line
+            complete = text[: text.rfind("\n") + 1]  # a run killed mid-write leaves a partial last line
             rows = [r for r in csv.DictReader(complete.splitlines()) if int(r["env_steps"]) <= resume_step]
         with self.path.open("w", newline="") as f:  # rewritten without the rows after the checkpoint
             writer = csv.DictWriter(f, self.columns)
@@ -37,7 +37,11 @@ class RunLog:
     def write(self, env_steps: int, wall_s: float, metrics: dict[str, float]):
         if not self.active:
             return
-        row = {"env_steps": env_steps, "wall_s": f"{wall_s:.3f}", **{k: f"{v:.6g}" for k, v in metrics.items()}}
+        row = {
+            "env_steps": env_steps,
+            "wall_s": f"{wall_s:.3f}",
+            **{k: f"{v:.6g}" for k, v in metrics.items()},
+        }
         with self.path.open("a", newline="") as f:
             csv.DictWriter(f, self.columns).writerow({k: row.get(k, "") for k in self.columns})
         for k, v in metrics.items():
@@ -64,9 +68,14 @@ def plot_learning_curve(run_dir: Path):
     rows = read_metrics(run_dir)
     fig, axes = plt.subplots(1, 2, figsize=(11, 4))
     for ax, x_key, x_label in ((axes[0], "env_steps", "env steps"), (axes[1], "wall_s", "wall clock (s)")):
-        evals = sorted({k for r in rows for k in r if k.startswith("eval/distance_m_")}, key=lambda k: int(k.split("_")[-1]))
-        for key, label in (("train/distance_m", "training episodes"),
-                           *((k, f"eval, {k.split('_')[-1]} steps") for k in evals)):
+        evals = sorted(
+            {k for r in rows for k in r if k.startswith("eval/distance_m_")},
+            key=lambda k: int(k.split("_")[-1]),
+        )
+        for key, label in (
+            ("train/distance_m", "training episodes"),
+            *((k, f"eval, {k.split('_')[-1]} steps") for k in evals),
+        ):
             pts = [(r[x_key], r[key]) for r in rows if key in r]
             if pts:
                 ax.plot(*zip(*pts), marker="." if key.startswith("eval") else None, label=label)
@@ -83,5 +92,12 @@ def plot_learning_curve(run_dir: Path):
 def progress_bar(cfg: TrainConfig, total: int, done: int):
     from tqdm import tqdm
 
-    return tqdm(total=total, initial=done, unit="step", unit_scale=True, disable=not cfg.progress or not parallel.is_leader(),
-                dynamic_ncols=True, desc="env steps")
+    return tqdm(
+        total=total,
+        initial=done,
+        unit="step",
+        unit_scale=True,
+        disable=not cfg.progress or not parallel.is_leader(),
+        dynamic_ncols=True,
+        desc="env steps",
+    )

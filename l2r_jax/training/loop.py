@@ -57,8 +57,10 @@ class TrainingInterrupted(RuntimeError):
     def __init__(self, run_dir: Path, steps: int, signum: int):
         self.run_dir, self.steps, self.signum = run_dir, steps, signum
         name = signal.Signals(signum).name
-        super().__init__(f"stopped by {name} at {steps:,} env steps, after its checkpoint and policy files; "
-                         f"resume={run_dir} continues it")
+        super().__init__(
+            f"stopped by {name} at {steps:,} env steps, after its checkpoint and policy files; "
+            f"resume={run_dir} continues it"
+        )
 
 
 def _env(cfg: TrainConfig, auto_reset: bool):
@@ -71,8 +73,14 @@ def export_policy(path: Path, cfg: TrainConfig, network: dict, info: dict):
     the rest the run's (algorithm, observation layout, env settings) and ``info``."""
     from l2r_jax.policy import save_policy
 
-    save_policy(path, algo=algorithm_name(cfg.algo), obs_layout=cfg.env.obs, env=jsonable(cfg.env), info=info,
-                **network)
+    save_policy(
+        path,
+        algo=algorithm_name(cfg.algo),
+        obs_layout=cfg.env.obs,
+        env=jsonable(cfg.env),
+        info=info,
+        **network,
+    )
 
 
 BEST_POLICY = "policy_best.npz"
@@ -116,8 +124,18 @@ class _Epochs:
     checkpoint when due, the best policy (to ``best_path``, if given), the progress bar, the
     time limit and a stop asked for by a signal (``stop``)."""
 
-    def __init__(self, cfg: TrainConfig, log: RunLog, manager, evaluate, steps: int, total: int, wall0: float,
-                 best_path: Path | None = None, stop: StopOnSignal | None = None):
+    def __init__(
+        self,
+        cfg: TrainConfig,
+        log: RunLog,
+        manager,
+        evaluate,
+        steps: int,
+        total: int,
+        wall0: float,
+        best_path: Path | None = None,
+        stop: StopOnSignal | None = None,
+    ):
         self.cfg, self.log, self.manager, self.evaluate = cfg, log, manager, evaluate
         self.stop = stop or StopOnSignal(enabled=False)
         self.steps, self.total = steps, total
@@ -145,18 +163,28 @@ class _Epochs:
         bad = sorted(k for k, v in row.items() if not math.isfinite(v))
         if bad:
             kept = self.manager.latest_step()
-            raise TrainingDiverged(f"training diverged at {steps:,} env steps: {', '.join(bad)} not finite "
-                                   f"(metrics.csv has the row); " + (f"the last checkpoint is at {kept:,}" if kept
-                                                                     else "no checkpoint was written"))
+            raise TrainingDiverged(
+                f"training diverged at {steps:,} env steps: {', '.join(bad)} not finite "
+                f"(metrics.csv has the row); "
+                + (f"the last checkpoint is at {kept:,}" if kept else "no checkpoint was written")
+            )
         if evaluated and self.best_path is not None and export is not None and row[best_key(cfg)] > self.best:
             self.best = row[best_key(cfg)]
-            export(self.best_path, {"env_steps": steps, "selected_by": best_key(cfg),
-                                    **{k: v for k, v in row.items() if k.startswith("eval/")}})
+            export(
+                self.best_path,
+                {
+                    "env_steps": steps,
+                    "selected_by": best_key(cfg),
+                    **{k: v for k, v in row.items() if k.startswith("eval/")},
+                },
+            )
         if _due(before, steps, cfg.checkpoint_every) or last:
             checkpoints.save(self.manager, steps, {**checkpoint(), "wall_s": np.asarray(wall, np.float32)})
         self.distance = row.get("train/distance_m", self.distance)
         self.bar.update(steps - before)
-        self.bar.set_postfix_str(f"{row['perf/env_steps_per_s']:,.0f} env steps/s, distance {self.distance:.2f} m")
+        self.bar.set_postfix_str(
+            f"{row['perf/env_steps_per_s']:,.0f} env steps/s, distance {self.distance:.2f} m"
+        )
         return last
 
     def close(self):
@@ -171,8 +199,15 @@ def _export_info(run_dir: Path, steps: int) -> dict:
 
 
 def _make_evaluate(cfg: TrainConfig, eval_env, act):
-    return make_evaluate(eval_env, act, cfg.eval_envs, cfg.eval_seed, cfg.env.frame_skip,
-                         tuple(cfg.eval_episode_steps), cfg.eval_action_noise)
+    return make_evaluate(
+        eval_env,
+        act,
+        cfg.eval_envs,
+        cfg.eval_seed,
+        cfg.env.frame_skip,
+        tuple(cfg.eval_episode_steps),
+        cfg.eval_action_noise,
+    )
 
 
 def train(cfg: TrainConfig) -> Path:
@@ -182,8 +217,10 @@ def train(cfg: TrainConfig) -> Path:
     name = algorithm_name(cfg.algo)
     run_dir = run_folder.prepare_run_dir(cfg, name)
     # A signal stops every process of a run only where there is one (the others would wait for it).
-    with StopOnSignal(enabled=jax.process_count() == 1) as stop, \
-            jax.default_matmul_precision(MATMUL_PRECISIONS[cfg.network_precision]):  # traced in here
+    with (
+        StopOnSignal(enabled=jax.process_count() == 1) as stop,
+        jax.default_matmul_precision(MATMUL_PRECISIONS[cfg.network_precision]),
+    ):  # traced in here
         steps = (_train_ppo if name == "ppo" else _train_offpolicy)(cfg, run_dir, stop)
     if parallel.is_leader():
         logs.plot_learning_curve(run_dir)
@@ -198,8 +235,9 @@ def _train_offpolicy(cfg: TrainConfig, run_dir: Path, stop: StopOnSignal) -> int
     env = survival_shaped(_env(cfg, auto_reset=True), cfg.algo.alive_bonus, cfg.algo.fall_penalty)
     eval_env = _env(cfg, auto_reset=False)
     mesh = parallel.make_mesh(cfg.devices())
-    agent = ALGORITHMS[algorithm_name(cfg.algo)][1](cfg.algo, env.observation_size, env.action_size,
-                                                   axis_name=None if mesh is None else parallel.AXIS)
+    agent = ALGORITHMS[algorithm_name(cfg.algo)][1](
+        cfg.algo, env.observation_size, env.action_size, axis_name=None if mesh is None else parallel.AXIS
+    )
     epoch = offpolicy.make_epoch(cfg.algo, env, agent, cfg.env.obs, cfg.steps_per_epoch, mesh)
     one = (lambda tree: tree) if mesh is None else parallel.replica  # the networks of one replica
 
@@ -210,38 +248,76 @@ def _train_offpolicy(cfg: TrainConfig, run_dir: Path, stop: StopOnSignal) -> int
     evaluate = _make_evaluate(cfg, eval_env, act)
     key = jax.random.PRNGKey(cfg.seed)
     if mesh is None:
-        init = lambda: {"state": offpolicy.init(cfg.algo, env, agent, cfg.num_envs, key), "wall_s": jnp.zeros(())}
+        init = lambda: {
+            "state": offpolicy.init(cfg.algo, env, agent, cfg.num_envs, key),
+            "wall_s": jnp.zeros(()),
+        }
     else:
-        init = lambda: {"state": offpolicy.init_stacked(cfg.algo, env, agent, cfg.num_envs, key, mesh),
-                        "wall_s": jnp.zeros(())}
+        init = lambda: {
+            "state": offpolicy.init_stacked(cfg.algo, env, agent, cfg.num_envs, key, mesh),
+            "wall_s": jnp.zeros(()),
+        }
     manager, resume_step = checkpoints.open_manager(cfg, run_dir)
-    ckpt = checkpoints.restore(manager, resume_step, init) if resume_step is not None else (init() if mesh else jax.jit(init)())
+    ckpt = (
+        checkpoints.restore(manager, resume_step, init)
+        if resume_step is not None
+        else (init() if mesh else jax.jit(init)())
+    )
     run_folder.check_time_left(cfg, float(ckpt["wall_s"]))
     state = ckpt["state"]
-    if mesh is None:  # a fresh run's state committed to the device as a restored one is: one executable for both
+    if (
+        mesh is None
+    ):  # a fresh run's state committed to the device as a restored one is: one executable for both
         state = jax.device_put(state, jax.devices()[0])
     metric_names = sorted(jax.eval_shape(epoch, state)[1])
-    log = RunLog(run_dir, ["perf/env_steps_per_s", "train/episodes", "train/distance_m", "train/steps",
-                           *[k for k in metric_names if k.startswith("train/")],
-                           *eval_metric_names(cfg.eval_episode_steps)], resume_step)
+    log = RunLog(
+        run_dir,
+        [
+            "perf/env_steps_per_s",
+            "train/episodes",
+            "train/distance_m",
+            "train/steps",
+            *[k for k in metric_names if k.startswith("train/")],
+            *eval_metric_names(cfg.eval_episode_steps),
+        ],
+        resume_step,
+    )
     total = math.ceil(cfg.total_steps / cfg.steps_per_call) * cfg.steps_per_call
-    run = _Epochs(cfg, log, manager, evaluate, int(one(state.env_steps)), total, float(ckpt["wall_s"]),
-                  run_dir / BEST_POLICY, stop)
-    export = lambda path, info: export_policy(path, cfg, offpolicy.policy_network(cfg.algo, agent, one(state.agent),
-                                                                                    one(state.normalizer)), info)
+    run = _Epochs(
+        cfg,
+        log,
+        manager,
+        evaluate,
+        int(one(state.env_steps)),
+        total,
+        float(ckpt["wall_s"]),
+        run_dir / BEST_POLICY,
+        stop,
+    )
+    export = lambda path, info: export_policy(
+        path, cfg, offpolicy.policy_network(cfg.algo, agent, one(state.agent), one(state.normalizer)), info
+    )
     try:
         over = run.done()
         while not over:
             t0 = time.perf_counter()
             state, m = epoch(state)
             m = jax.device_get(m)
-            row = {"perf/env_steps_per_s": cfg.steps_per_call / (time.perf_counter() - t0),
-                   "train/episodes": float(m["episodes"]), **{k: float(v) for k, v in m.items() if k.startswith("train/")}}
+            row = {
+                "perf/env_steps_per_s": cfg.steps_per_call / (time.perf_counter() - t0),
+                "train/episodes": float(m["episodes"]),
+                **{k: float(v) for k, v in m.items() if k.startswith("train/")},
+            }
             if m["episodes"] > 0:
                 row["train/distance_m"] = float(m["episode_distance_sum"] / m["episodes"])
                 row["train/steps"] = float(m["episode_steps_sum"] / m["episodes"]) * cfg.env.frame_skip
-            over = run.after(int(one(state.env_steps)), row, (agent.policy_params(one(state.agent)),
-                                                               one(state.normalizer)), lambda: {"state": state}, export)
+            over = run.after(
+                int(one(state.env_steps)),
+                row,
+                (agent.policy_params(one(state.agent)), one(state.normalizer)),
+                lambda: {"state": state},
+                export,
+            )
     finally:
         run.close()
     if parallel.is_leader():
@@ -271,34 +347,69 @@ def _train_ppo(cfg: TrainConfig, run_dir: Path, stop: StopOnSignal) -> int:
     env, eval_env = _env(cfg, auto_reset=True), _env(cfg, auto_reset=False)
     act = ppo.make_act(cfg.algo, env.observation_size, env.action_size)
     evaluate = _make_evaluate(cfg, eval_env, act)
-    init = lambda: {"params": ppo.init_params(cfg.algo, env.observation_size, env.action_size),
-                    "wall_s": jnp.zeros(())}
+    init = lambda: {
+        "params": ppo.init_params(cfg.algo, env.observation_size, env.action_size),
+        "wall_s": jnp.zeros(()),
+    }
     manager, resume_step = checkpoints.open_manager(cfg, run_dir)
     start, params, wall0 = 0, None, 0.0
     if resume_step is not None:
         ckpt = checkpoints.restore(manager, resume_step, init)
         start, params, wall0 = resume_step, ckpt["params"], float(ckpt["wall_s"])
         run_folder.check_time_left(cfg, wall0)
-    log = RunLog(run_dir, ["perf/env_steps_per_s", "train/distance_m", "train/steps", "train/episode_reward",
-                           *(f"train/{k}" for k in ppo.LOSSES), *eval_metric_names(cfg.eval_episode_steps)],
-                 resume_step)
+    log = RunLog(
+        run_dir,
+        [
+            "perf/env_steps_per_s",
+            "train/distance_m",
+            "train/steps",
+            "train/episode_reward",
+            *(f"train/{k}" for k in ppo.LOSSES),
+            *eval_metric_names(cfg.eval_episode_steps),
+        ],
+        resume_step,
+    )
     remaining = max(0, cfg.total_steps - start)
     warmup = cfg.algo.warmup_steps(cfg.num_envs, restoring=params is not None)
     num_epochs = _ppo_epochs(cfg, start, remaining, warmup)
-    run = _Epochs(cfg, log, manager, evaluate, start,
-                  start + (cfg.algo.planned_steps(remaining, num_epochs, warmup) if remaining else 0), wall0,
-                  run_dir / BEST_POLICY, stop)
-    export = lambda params: lambda path, info: export_policy(path, cfg, ppo.policy_network(cfg.algo, params), info)
+    run = _Epochs(
+        cfg,
+        log,
+        manager,
+        evaluate,
+        start,
+        start + (cfg.algo.planned_steps(remaining, num_epochs, warmup) if remaining else 0),
+        wall0,
+        run_dir / BEST_POLICY,
+        stop,
+    )
+    export = lambda params: (
+        lambda path, info: export_policy(path, cfg, ppo.policy_network(cfg.algo, params), info)
+    )
 
     def progress(step, metrics, brax_params):
-        return run.after(start + step, metrics, tuple(brax_params[:2]), lambda: {"params": tuple(brax_params)},
-                         export(tuple(brax_params)))
+        return run.after(
+            start + step,
+            metrics,
+            tuple(brax_params[:2]),
+            lambda: {"params": tuple(brax_params)},
+            export(tuple(brax_params)),
+        )
 
     try:
         if not run.done():
-            params = ppo.train_ppo(env, None, cfg.algo, num_envs=cfg.num_envs, total_steps=remaining,
-                                   seed=(cfg.seed + start) % 2 ** 31, num_epochs=num_epochs, progress_fn=progress,
-                                   restore_params=params, max_devices=cfg.devices())
+            params = ppo.train_ppo(
+                env,
+                None,
+                cfg.algo,
+                num_envs=cfg.num_envs,
+                total_steps=remaining,
+                seed=(cfg.seed + start) % 2**31,
+                num_epochs=num_epochs,
+                progress_fn=progress,
+                restore_params=params,
+                max_devices=cfg.devices(),
+            )
     finally:
         run.close()
     export(params)(run_dir / "policy.npz", _export_info(run_dir, run.steps))

@@ -44,19 +44,31 @@ def _prepare_run_dir(cfg: TrainConfig, name: str) -> Path:
             raise RunDirError(f"resume={cfg.resume}: no checkpoints/ folder there to resume from")
         saved = saved_config(run_dir)
         mine = {**jsonable(cfg), "devices": cfg.devices()}
-        keys = ("algo", "env", "num_envs", "steps_per_epoch", "seed", "devices", "network_precision",
-                "eval_action_noise")
+        keys = (
+            "algo",
+            "env",
+            "num_envs",
+            "steps_per_epoch",
+            "seed",
+            "devices",
+            "network_precision",
+            "eval_action_noise",
+        )
         differences = _differences({k: saved.get(k) for k in keys}, {k: mine.get(k) for k in keys})
         if differences:
             changed = dict.fromkeys(key.split(".")[0] for key, _, _ in differences)
             values = "; ".join(f"{key}: {a!r} in the run, {b!r} given" for key, a, b in differences)
-            raise RunDirError(f"resume={cfg.resume}: {', '.join(changed)} differ from the run's config.json "
-                              f"({values}); only total_steps, intervals and progress may change on resume")
+            raise RunDirError(
+                f"resume={cfg.resume}: {', '.join(changed)} differ from the run's config.json "
+                f"({values}); only total_steps, intervals and progress may change on resume"
+            )
         return run_dir
     run_dir = Path(cfg.run_dir or f"runs/{name}-{time.strftime('%Y%m%d-%H%M%S')}")
     if run_dir.exists() and any(run_dir.iterdir()):
-        raise RunDirError(f"run_dir {run_dir} already holds files; pass resume={run_dir} to continue that run, "
-                              "or choose another run_dir")
+        raise RunDirError(
+            f"run_dir {run_dir} already holds files; pass resume={run_dir} to continue that run, "
+            "or choose another run_dir"
+        )
     run_dir.mkdir(parents=True, exist_ok=True)
     (run_dir / "config.json").write_text(json.dumps({**jsonable(cfg), "devices": cfg.devices()}, indent=2))
     return run_dir
@@ -66,6 +78,8 @@ def check_time_left(cfg: TrainConfig, wall_s: float):
     """Refuse a resume that ``max_minutes`` leaves no time: it counts the run's whole training wall
     time, resumes included (``wall_s``, s, from the checkpoint), so the run would stop after one epoch."""
     if cfg.resume is not None and cfg.max_minutes is not None and wall_s >= 60 * cfg.max_minutes:
-        raise RunDirError(f"resume={cfg.resume}: the run has trained {wall_s / 60:.1f} minutes, and max_minutes="
-                          f"{cfg.max_minutes:g} counts its whole training time, resumes included; pass a larger "
-                          f"max_minutes (or max_minutes=null) to train on")
+        raise RunDirError(
+            f"resume={cfg.resume}: the run has trained {wall_s / 60:.1f} minutes, and max_minutes="
+            f"{cfg.max_minutes:g} counts its whole training time, resumes included; pass a larger "
+            f"max_minutes (or max_minutes=null) to train on"
+        )

@@ -53,7 +53,9 @@ def system_info() -> dict:
         "process_count": jax.process_count(),
         "cpu": cpu_model(),
         "cpu_count": os.cpu_count(),
-        "avx512": "avx512f" in cpuinfo.split() if cpuinfo else None,  # the CPU's widest vectors: XLA's code differs
+        "avx512": "avx512f" in cpuinfo.split()
+        if cpuinfo
+        else None,  # the CPU's widest vectors: XLA's code differs
         "xla_flags": os.environ.get("XLA_FLAGS", ""),
     }
 

@@ -10,6 +10,8 @@ from l2r_jax.training import config, loop
 
 process_id, port, run_dir, total = int(sys.argv[1]), sys.argv[2], sys.argv[3], int(sys.argv[4])
 loop._env = lambda cfg, auto_reset: Bandit(41, 18, auto_reset)
-dist = config.DistributedSettings(coordinator_address=f"localhost:{port}", num_processes=2, process_id=process_id)
+dist = config.DistributedSettings(
+    coordinator_address=f"localhost:{port}", num_processes=2, process_id=process_id
+)
 where = dict(resume=run_dir) if sys.argv[5:] == ["resume"] else dict(run_dir=run_dir)
 loop.train(driver_config(total_steps=total, num_devices=0, distributed=dist, **where))

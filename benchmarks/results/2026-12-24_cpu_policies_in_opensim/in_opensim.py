@@ -28,8 +28,12 @@ class _Ahead:
 
 def in_opensim(policy, seed: int, steps: int) -> dict:
     config = env_config(policy, max_episode_steps=steps)
-    env = ReferenceEnv(difficulty=config.difficulty, max_obstacles=config.max_obstacles,
-                       quirks_2017=config.quirks_2017, max_episode_steps=steps)
+    env = ReferenceEnv(
+        difficulty=config.difficulty,
+        max_obstacles=config.max_obstacles,
+        quirks_2017=config.quirks_2017,
+        max_episode_steps=steps,
+    )
     raw = env.reset(seed=seed)
     course, x0, prev, n, start = _Ahead(env.obstacles), float(raw[1]), raw, 0, time.perf_counter()
     done = False
@@ -41,8 +45,12 @@ def in_opensim(policy, seed: int, steps: int) -> dict:
             n += 1
             if done:
                 break
-    return {"distance_m": float(raw[1] - x0), "steps": n, "fell": bool(info["fell"]),
-            "wall_s": time.perf_counter() - start}
+    return {
+        "distance_m": float(raw[1] - x0),
+        "steps": n,
+        "fell": bool(info["fell"]),
+        "wall_s": time.perf_counter() - start,
+    }
 
 
 def main():
@@ -53,14 +61,18 @@ def main():
     p.add_argument("--json")
     args = p.parse_args()
     rows = []
-    print("| policy | physics trained on | own physics (m, steps) | other physics (m, steps) | OpenSim 4.6 (m, steps) |")
+    print(
+        "| policy | physics trained on | own physics (m, steps) | other physics (m, steps) | OpenSim 4.6 (m, steps) |"
+    )
     print("|---|---|---|---|---|")
     for path in args.policies:
         policy = load_policy(path)
         own = env_config(policy).physics
         other = next(p for p in PHYSICS if p != own)
-        cpu = {ph: run_episode(policy, make_env(policy, max_episode_steps=args.steps, physics=ph), args.seed)
-               for ph in (own, other)}
+        cpu = {
+            ph: run_episode(policy, make_env(policy, max_episode_steps=args.steps, physics=ph), args.seed)
+            for ph in (own, other)
+        }
         ref = in_opensim(policy, args.seed, args.steps)
         rows.append({"policy": path, "physics": own, "cpu_runner": cpu, "opensim": ref})
         cells = [f"{r['distance_m']:.2f}, {r['steps']}" for r in (cpu[own], cpu[other], ref)]
