@@ -18,7 +18,7 @@ import json
 from pathlib import Path
 
 import jax
-from train_curves import evaluations, summarize, train_run
+from train_curves import evaluations, summarize, timed_run
 
 
 def main():
@@ -41,15 +41,7 @@ def main():
     rows, base = [], None
     for n in args.devices:
         overrides = f"algo={args.algo} num_envs={n * args.envs_per_device} num_devices={n}"
-        run_dir = train_run(
-            overrides,
-            args.out,
-            total_steps=10**12,
-            max_minutes=args.minutes,
-            eval_every=args.eval_every,
-            checkpoint_every=10**12,
-            eval_episode_steps="[500,1000]",
-        )
+        run_dir = timed_run(overrides, args.out, args.minutes, args.eval_every)
         r = summarize(overrides, run_dir)
         reached = next(
             (e["wall_s"] for e in evaluations(run_dir) if e["eval/distance_m_500"] >= args.target), None

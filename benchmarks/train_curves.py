@@ -42,6 +42,20 @@ def train_run(overrides: str, out: Path, **settings) -> Path:
     return loop.train(cli.compose(overrides.split() + fixed))
 
 
+def timed_run(overrides: str, out: Path, minutes: float, eval_every: int) -> Path:
+    """``train_run`` for ``minutes`` of training (no step limit, no checkpoints), evaluated every
+    ``eval_every`` env steps in 500- and 1000-step episodes."""
+    return train_run(
+        overrides,
+        out,
+        total_steps=10**12,
+        max_minutes=minutes,
+        eval_every=eval_every,
+        checkpoint_every=10**12,
+        eval_episode_steps="[500,1000]",
+    )
+
+
 def evaluations(run_dir: Path) -> list[dict[str, float]]:
     return [r for r in logs.read_metrics(run_dir) if "eval/distance_m_500" in r]
 
@@ -82,15 +96,7 @@ def main():
     )
     print("|---|---|---|---|---|---|---|", flush=True)
     for overrides in args.run:
-        run_dir = train_run(
-            overrides,
-            args.out,
-            total_steps=10**12,
-            max_minutes=args.minutes,
-            eval_every=args.eval_every,
-            checkpoint_every=10**12,
-            eval_episode_steps="[500,1000]",
-        )
+        run_dir = timed_run(overrides, args.out, args.minutes, args.eval_every)
         r = summarize(overrides, run_dir)
         results.append(r)
         (args.out / "results.json").write_text(json.dumps(results, indent=2))
