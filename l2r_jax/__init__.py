@@ -4,9 +4,10 @@
 ``python -m l2r_jax.convert`` do not import JAX and MJX.
 """
 
-from l2r_jax.compat import apply_xla_cpu_flags
+from l2r_jax.compat import apply_xla_cpu_flags, quiet_mjx_warp_import
 
 apply_xla_cpu_flags()
+quiet_mjx_warp_import()  # mujoco.mjx's messages of its optional warp backend, when warp is absent
 
 _EXPORTS = {
     "RunEnv": "l2r_jax.envs.mjx_env",

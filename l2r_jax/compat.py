@@ -16,10 +16,21 @@ its CPU backend; a flag the user's ``XLA_FLAGS`` already names is left as the us
 
 brax 0.14.2 on jax >= 0.10: brax's PPO calls ``jax.device_put_replicated``, which jax 0.10
 removed; ``install_jax_shims_for_brax`` (called by ``l2r_jax.agents.ppo``) puts a faithful one back.
+
+mujoco-mjx 3.17.0 without warp: ``mujoco.mjx.warp`` (imported by ``mujoco.mjx``, hence by
+``brax``) prints "Failed to import warp: No module named 'warp'" and the same for mujoco_warp on
+stdout, though warp is an optional backend l2r_jax does not use. ``quiet_mjx_warp_import``
+(installed when ``l2r_jax`` is imported; it imports nothing) drops exactly those two lines; any
+other (warp installed but broken, ...) is printed as before, and import errors still raise.
+Remove it once a mujoco-mjx release that stays quiet without warp is pinned.
 """
 
 from __future__ import annotations
 
+import contextlib
+import importlib.abc
+import importlib.machinery
+import io
 import os
 import sys
 import warnings
@@ -122,3 +133,64 @@ def install_jax_shims_for_brax() -> list[str]:
         jax.device_put_replicated = device_put_replicated
         installed.append("device_put_replicated")
     return installed
+
+
+# --- mujoco-mjx 3.17.0 without warp ---------------------------------------------------------------
+
+MJX_WARP = "mujoco.mjx.warp"
+MJX_WARP_MISSING = (  # what mujoco.mjx.warp prints when warp is not installed: nothing is wrong
+    "Failed to import warp: No module named 'warp'",
+    "Failed to import mujoco_warp: No module named 'warp'",
+)
+
+
+class _QuietLoader(importlib.abc.Loader):
+    """``loader`` with the ``harmless`` lines its module prints on stdout while it runs dropped;
+    other lines are printed after it ran (or raised), exceptions propagate."""
+
+    def __init__(self, loader, harmless: tuple[str, ...]):
+        self._loader, self._harmless = loader, harmless
+
+    def __getattr__(self, name):  # get_data, get_filename, get_resource_reader, ...
+        return getattr(self._loader, name)
+
+    def create_module(self, spec):
+        return self._loader.create_module(spec)
+
+    def exec_module(self, module):
+        out = io.StringIO()
+        try:
+            with contextlib.redirect_stdout(out):
+                self._loader.exec_module(module)
+        finally:
+            kept = [
+                line for line in out.getvalue().splitlines(True) if line.rstrip("\n") not in self._harmless
+            ]
+            sys.stdout.write("".join(kept))
+
+
+class QuietImport(importlib.abc.MetaPathFinder):
+    """A ``sys.meta_path`` finder that finds module ``name`` as the path finder does and runs it
+    with the ``harmless`` lines it prints dropped (``_QuietLoader``); it finds nothing else."""
+
+    def __init__(self, name: str, harmless: tuple[str, ...]):
+        self.name, self.harmless = name, harmless
+
+    def find_spec(self, fullname, path, target=None):
+        if fullname != self.name:
+            return None
+        spec = importlib.machinery.PathFinder.find_spec(fullname, path, target)
+        if spec is None or spec.loader is None:
+            return spec
+        spec.loader = _QuietLoader(spec.loader, self.harmless)
+        return spec
+
+
+def quiet_mjx_warp_import() -> None:
+    """Drop ``MJX_WARP_MISSING`` from what ``mujoco.mjx.warp`` prints when it is first imported
+    (by ``mujoco.mjx``, ``brax``); a no-op once it is imported or the finder is installed."""
+    if MJX_WARP in sys.modules or any(
+        isinstance(f, QuietImport) and f.name == MJX_WARP for f in sys.meta_path
+    ):
+        return
+    sys.meta_path.insert(0, QuietImport(MJX_WARP, MJX_WARP_MISSING))

@@ -13,7 +13,8 @@ Each action is held ``frame_skip`` control steps of 10 ms (rewards summed). ``te
 pelvis fell below 0.65 m (or the simulation went non-finite); ``truncated``: ``max_episode_steps``
 control steps (the graded 1000) were reached. ``reset()`` without a seed draws the course seed from
 the env's ``np_random``. ``physics``: "opensim" (the default) or "mujoco" (``EnvConfig.physics``).
-``render_mode="rgb_array"`` renders offscreen (``l2r_jax.render``).
+``render_mode="rgb_array"`` renders offscreen (``l2r_jax.render``). ``step()`` after an episode
+ended (terminated or truncated) raises RuntimeError until ``reset()``.
 Note that ``gym.make(..., max_episode_steps=N)`` adds Gymnasium's ``TimeLimit`` of N agent steps
 instead of setting the env's own limit; pass ``episode_steps=N`` (control steps) for that.
 """
@@ -83,6 +84,7 @@ class L2REnv(gym.Env):
         self.observation_space = spaces.Box(-np.inf, np.inf, (OBS_LAYOUTS[config.obs],), np.float32)
         self.action_space = spaces.Box(0.0, 1.0, (len(MUSCLE_NAMES),), np.float32)
         self._raw = self._prev = None
+        self._ended = False  # the episode terminated or was truncated: step() needs a reset() first
         self._renderer = None
 
     def _observation(self) -> np.ndarray:
@@ -108,12 +110,14 @@ class L2REnv(gym.Env):
             self._course_seed = None
         else:
             self._raw = self.sim.reset(seed=self._course_seed)
-        self._prev = self._raw
+        self._prev, self._ended = self._raw, False
         return self._observation(), self._info()
 
     def step(self, action):
         if self._raw is None:
             raise RuntimeError("call reset() before step()")
+        if self._ended:
+            raise RuntimeError("the episode has ended (terminated or truncated): call reset() before step()")
         total, info = 0.0, {}
         for _ in range(self.frame_skip):
             raw, reward, done, info = self.sim.step(action)
@@ -123,6 +127,7 @@ class L2REnv(gym.Env):
                 break
         terminated = info["fell"] or info["nonfinite_sim"]
         truncated = info["truncation"]
+        self._ended = bool(terminated or truncated)
         extra = {
             "fell": info["fell"],
             "nonfinite_sim": info["nonfinite_sim"],

@@ -19,7 +19,9 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
+import os
 import sys
+import tempfile
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -34,6 +36,7 @@ from l2r_jax.envs.transform import N_OBSTACLES_AHEAD, transformed57_one
 from l2r_jax.policy import Policy, PolicyFileError, load_policy
 
 BATCH = 64  # episodes in lockstep: the OpenSim-like physics' numpy laws evaluated for all at once
+VIDEO_SUFFIXES = (".mp4", ".gif")  # render.open_video's
 
 
 def env_config(policy: Policy, **settings) -> EnvConfig:
@@ -184,6 +187,36 @@ def run_episodes(
     return results
 
 
+def plot_suffixes() -> tuple[str, ...]:
+    """The suffixes of the files ``render.plot_episode`` can write (matplotlib's formats), .png first."""
+    from matplotlib.backend_bases import FigureCanvasBase
+
+    suffixes = ("." + k for k in FigureCanvasBase.get_supported_filetypes())
+    return tuple(sorted(suffixes, key=lambda s: (s != ".png", s)))
+
+
+def output_problem(path, suffixes: tuple[str, ...]) -> str | None:
+    """Why the file ``path`` cannot be written, before an episode runs for it: a suffix not in
+    ``suffixes``, no such folder, a folder at ``path``, a file there that is read-only, or a folder
+    this process cannot create a file in (tried: a temporary file, removed); None when it can."""
+    target = Path(path)
+    if not target.name.lower().endswith(suffixes):
+        return "must end in " + (" or ".join(suffixes) if len(suffixes) < 3 else ", ".join(suffixes))
+    folder = target.resolve().parent
+    if not folder.is_dir():
+        return f"no folder {folder}"
+    if target.is_dir():
+        return "is a folder"
+    if target.exists() and not os.access(target, os.W_OK):
+        return "is not writable"
+    try:
+        with tempfile.NamedTemporaryFile(dir=folder, prefix=".l2r_jax-write-test-"):
+            pass
+    except OSError as e:
+        return f"cannot write in folder {folder}: {e.strerror or e}"
+    return None
+
+
 def _parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="python -m l2r_jax.run", description=__doc__.splitlines()[0])
     p.add_argument("policy", help="exported policy file (.npz, l2r_jax.policy format)")
@@ -232,11 +265,10 @@ def main(argv=None) -> int:
         p.error("--render-every must be >= 1")
     if args.batch < 1:
         p.error("--batch must be >= 1")
-    if args.video and not args.video.lower().endswith((".mp4", ".gif")):
-        p.error("--video must end in .mp4 or .gif")
-    for flag, path in (("--video", args.video), ("--plot", args.plot)):
-        if path and not Path(path).resolve().parent.is_dir():
-            p.error(f"{flag}: no folder {str(Path(path).resolve().parent)!r}")
+    for flag, path, suffixes in (("--video", args.video, VIDEO_SUFFIXES), ("--plot", args.plot, None)):
+        problem = path is not None and output_problem(path, suffixes or plot_suffixes())
+        if problem:
+            return _fail(f"{flag} {path}: {problem}")
     try:
         policy = load_policy(args.policy)
     except PolicyFileError as e:

@@ -162,3 +162,35 @@ def test_brax_replication_works_with_the_shim():
     out = pmap.bcast_local_devices({"x": jnp.ones(3)}, jax.local_device_count())
     assert out["x"].shape == (jax.local_device_count(), 3)
     pmap.assert_is_replicated(out)
+
+
+# -- mujoco-mjx 3.17.0 without warp: its import messages -------------------------------------------
+
+
+def test_importing_the_mjx_env_prints_no_warp_messages():
+    """What train.py imports (brax, mujoco.mjx) says nothing of the optional warp backend it lacks."""
+    code = "import importlib.util, l2r_jax.envs.mjx_env; print(importlib.util.find_spec('warp') is None)"
+    out = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True, check=True)
+    if out.stdout.split()[-1] != "True":
+        pytest.skip("warp is installed here")
+    assert "Failed to import" not in out.stdout + out.stderr, out.stdout + out.stderr
+
+
+def test_quiet_import_drops_only_the_harmless_lines(tmp_path, monkeypatch, capsys):
+    """Other lines (warp installed but broken) are printed, and an import error still raises."""
+    from l2r_jax.compat import MJX_WARP_MISSING, QuietImport
+
+    (tmp_path / "l2r_noisy.py").write_text(
+        f"print({MJX_WARP_MISSING[0]!r})\nprint('Failed to import warp: libcuda.so.1 not found')\n"
+        f"print({MJX_WARP_MISSING[1]!r})\nimport os\nif os.environ.get('L2R_NOISY_FAIL'): raise ImportError('x')\n"
+    )
+    monkeypatch.syspath_prepend(str(tmp_path))
+    monkeypatch.setattr(sys, "meta_path", [QuietImport("l2r_noisy", MJX_WARP_MISSING), *sys.meta_path])
+    import l2r_noisy  # noqa: F401
+
+    assert capsys.readouterr().out == "Failed to import warp: libcuda.so.1 not found\n"
+    del sys.modules["l2r_noisy"]
+    monkeypatch.setenv("L2R_NOISY_FAIL", "1")
+    with pytest.raises(ImportError, match="x"):
+        import l2r_noisy  # noqa: F401, F811
+    assert capsys.readouterr().out == "Failed to import warp: libcuda.so.1 not found\n"

@@ -2,6 +2,7 @@
 
 import dataclasses
 import json
+import shutil
 import signal
 import subprocess
 import sys
@@ -314,6 +315,20 @@ def test_a_run_writes_metrics_checkpoints_policy_and_curve(tiny_run):
     assert any((tiny_run / "tb").iterdir())
 
 
+def test_resuming_a_finished_run_says_so_and_changes_nothing(tiny_run, tmp_path):
+    run_dir = Path(shutil.copytree(tiny_run, tmp_path / "run"))
+    before = {p: p.read_bytes() for p in run_dir.rglob("*") if p.is_file()}
+    out = subprocess.run(
+        [sys.executable, "train.py", f"resume={run_dir}", "total_steps=400"],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+    )
+    assert out.returncode == 0, out.stderr
+    assert "already at 400 env steps (total_steps=400); nothing changed" in out.stderr
+    assert {p: p.read_bytes() for p in run_dir.rglob("*") if p.is_file()} == before
+
+
 def system_records(run_dir):
     return [json.loads(line) for line in (run_dir / "system.jsonl").read_text().splitlines()]
 
@@ -563,9 +578,9 @@ def test_evaluation_noise_is_a_setting_of_the_run_that_a_resume_keeps(tiny_run):
     "preset, setting, value, message",
     [
         ("ddpg", "alive_bonus", float("nan"), "algo.alive_bonus must be finite, got nan"),
-        ("ddpg", "actor_lr", 0.0, "algo.actor_lr must be > 0"),
-        ("ddpg", "ou_theta", 1.5, r"algo.ou_theta must be in \[0, 1\]"),
-        ("naf", "reward_scale", -1.0, "algo.reward_scale must be > 0"),
+        ("ddpg", "actor_lr", 0.0, r"algo.actor_lr must be a number in \(0, 1\]"),
+        ("ddpg", "ou_theta", 1.5, r"algo.ou_theta must be a number in \[0, 1\]"),
+        ("naf", "reward_scale", -1.0, r"algo.reward_scale must be a number in \(0, 1e6\]"),
         ("naf", "ou_mu", float("inf"), "algo.ou_mu must be finite, got inf"),
         ("ppo", "fall_penalty", float("nan"), "algo.fall_penalty must be finite"),
         ("ppo", "learning_rate", float("inf"), "algo.learning_rate must be finite"),
@@ -581,11 +596,11 @@ def test_algorithm_settings_refuse_non_finite_and_out_of_range_values_naming_the
 @pytest.mark.parametrize(
     "setting, value, message",
     [
-        ("eval_action_noise", -0.01, "eval_action_noise must be >= 0"),
+        ("eval_action_noise", -0.01, r"eval_action_noise must be a number in \[0, 1\]"),
         ("eval_action_noise", float("nan"), "eval_action_noise must be finite"),
         ("eval_action_noise", float("inf"), "eval_action_noise must be finite"),
-        ("max_minutes", -1.0, r"max_minutes must be >= 0 \(or null: no limit\)"),
-        ("eval_at", (500, 0), r"eval_at must hold env steps >= 1, got \[500, 0\]"),
+        ("max_minutes", -1.0, r"max_minutes must be a number in \[0, inf\)"),
+        ("eval_at", (500, 0), r"eval_at \(each entry\) must be an int in \[1, inf\), got \(500, 0\)"),
         ("max_minutes", float("nan"), "max_minutes must be finite"),
     ],
 )
@@ -639,7 +654,7 @@ def test_resume_on_the_command_line_continues_with_the_run_s_own_settings(tmp_pa
         ]
     )
     run_folder._prepare_run_dir(started, "naf")  # writes config.json
-    (tmp_path / "checkpoints").mkdir()
+    (tmp_path / "checkpoints" / "40").mkdir(parents=True)  # a checkpoint to resume from
 
     resumed = cli.compose([f"resume={tmp_path}", "total_steps=50000"])
     assert resumed == dataclasses.replace(started, run_dir=None, resume=str(tmp_path), total_steps=50000)
@@ -673,7 +688,7 @@ def old_run(run_dir):
     saved = config.jsonable(tiny_config(run_dir))
     del saved["network_precision"], saved["env"]["physics_precision"]
     (run_dir / "config.json").write_text(json.dumps(saved))
-    (run_dir / "checkpoints").mkdir()
+    (run_dir / "checkpoints" / "40").mkdir(parents=True)
     return run_dir
 
 
@@ -704,7 +719,7 @@ def test_ddpg_runs_from_before_the_survival_and_noise_spread_settings_resume_as_
     for name in config.OFFPOLICY_ADDED:
         del saved["algo"][name]
     (tmp_path / "config.json").write_text(json.dumps(saved))
-    (tmp_path / "checkpoints").mkdir()
+    (tmp_path / "checkpoints" / "40").mkdir(parents=True)
     resumed = cli.compose([f"resume={tmp_path}"])
     assert (resumed.algo.alive_bonus, resumed.algo.fall_penalty, resumed.algo.ou_sigma_spread) == (
         0.0,
@@ -819,8 +834,8 @@ def test_the_tiny_run_s_command_line_composes_to_its_config():
             ["env.physics_precision=tf32"],
             "env.physics_precision must be one of ['default', 'float32'], got 'tf32'",
         ),
-        (["algo.gamma=1.5"], "algo.gamma must be in"),
-        (["resume=/nonexistent/run"], "no checkpoints/ folder"),
+        (["algo.gamma=1.5"], "algo.gamma must be a number in (0, 1], got 1.5"),
+        (["resume=/nonexistent/run"], "resume=/nonexistent/run: no such folder"),
         (["algo=ppo", "num_envs=3"], "num_envs=3 must divide algo.batch_size * algo.num_minibatches"),
     ],
 )

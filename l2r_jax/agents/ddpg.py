@@ -21,6 +21,7 @@ gamma 0.995, replay 100k, batch 100, lr 1e-3, OU theta 0.15 / mu 0 / sigma 0.2);
 from __future__ import annotations
 
 import dataclasses
+from typing import ClassVar
 
 import jax
 import jax.numpy as jnp
@@ -31,6 +32,7 @@ from l2r_jax.agents import parallel
 from l2r_jax.agents.networks import MLP, Critic
 from l2r_jax.agents.offpolicy import THOUSANDS_OF_ENVS, OffPolicyConfig
 from l2r_jax.agents.replay import Transition
+from l2r_jax.checks import check_layer_sizes
 
 
 @dataclasses.dataclass(frozen=True)
@@ -43,18 +45,16 @@ class DDPGConfig(OffPolicyConfig):
     layer_norm: bool = False  # layer normalization in actor and critic (Reason8, 2017)
     twin_critics: bool = False  # clipped double-Q: two critics, targets from the smaller (TD3)
 
+    RANGES: ClassVar[dict[str, str]] = {
+        **OffPolicyConfig.RANGES,
+        "actor_lr": "(0, 1]",
+        "critic_lr": "(0, 1]",
+        "tau": "(0, 1]",
+    }
+
     def __post_init__(self):
         super().__post_init__()
-        if not 0.0 < self.tau <= 1.0:
-            raise ValueError(f"algo.tau must be in (0, 1], got {self.tau}")
-        for name in ("actor_lr", "critic_lr"):
-            if not getattr(self, name) > 0:
-                raise ValueError(f"algo.{name} must be > 0, got {getattr(self, name)}")
-        for name in ("actor_hidden", "critic_hidden"):
-            if not getattr(self, name) or min(getattr(self, name)) < 1:
-                raise ValueError(
-                    f"algo.{name} must be a non-empty list of positive sizes, got {getattr(self, name)}"
-                )
+        check_layer_sizes(self, ("actor_hidden", "critic_hidden"), "algo.")
 
 
 PRESETS = {

@@ -23,6 +23,7 @@ gamma 0.995, replay 100k, batch 100, lr 1e-3, OU theta 0.15 / mu 0 / sigma 0.2, 
 from __future__ import annotations
 
 import dataclasses
+from typing import ClassVar
 
 import jax
 import jax.numpy as jnp
@@ -34,6 +35,7 @@ from l2r_jax.agents import parallel
 from l2r_jax.agents.networks import MLP
 from l2r_jax.agents.offpolicy import THOUSANDS_OF_ENVS, OffPolicyConfig
 from l2r_jax.agents.replay import Transition
+from l2r_jax.checks import check_layer_sizes
 
 
 @dataclasses.dataclass(frozen=True)
@@ -45,17 +47,11 @@ class NAFConfig(OffPolicyConfig):
     tau: float = 1e-3  # Polyak rate of the target V per update
     layer_norm: bool = False  # layer normalization in all three networks
 
+    RANGES: ClassVar[dict[str, str]] = {**OffPolicyConfig.RANGES, "lr": "(0, 1]", "tau": "(0, 1]"}
+
     def __post_init__(self):
         super().__post_init__()
-        if not 0.0 < self.tau <= 1.0:
-            raise ValueError(f"algo.tau must be in (0, 1], got {self.tau}")
-        if not self.lr > 0.0:
-            raise ValueError(f"algo.lr must be > 0, got {self.lr}")
-        for name in ("value_hidden", "action_hidden", "l_hidden"):
-            if not getattr(self, name) or min(getattr(self, name)) < 1:
-                raise ValueError(
-                    f"algo.{name} must be a non-empty list of positive sizes, got {getattr(self, name)}"
-                )
+        check_layer_sizes(self, ("value_hidden", "action_hidden", "l_hidden"), "algo.")
 
 
 PRESETS = {

@@ -18,7 +18,7 @@ An agent (``l2r_jax.agents.ddpg.DDPG``, ``l2r_jax.agents.naf.NAF``) supplies ``i
 from __future__ import annotations
 
 import dataclasses
-from typing import Any, Protocol
+from typing import Any, ClassVar, Protocol
 
 import jax
 import jax.numpy as jnp
@@ -28,9 +28,9 @@ from flax import struct
 
 from l2r_jax.agents import normalizer as norm_lib
 from l2r_jax.agents import parallel, replay
-from l2r_jax.checks import check_finite_floats
+from l2r_jax.checks import check_finite_floats, check_ranges
 from l2r_jax.envs.transform import mirror_action, mirror_observation
-from l2r_jax.envs.wrappers import SurvivalShapingSettings
+from l2r_jax.envs.wrappers import SURVIVAL_SHAPING_RANGES, SurvivalShapingSettings
 
 
 @dataclasses.dataclass(frozen=True)
@@ -58,21 +58,26 @@ class OffPolicyConfig(SurvivalShapingSettings):
     param_noise_interval: int = 50  # env steps between re-perturbations
     mirror: bool = False  # also learn from each sampled batch mirrored left/right
 
+    # each numeric setting's range (checks.check_ranges); a subclass adds its own
+    RANGES: ClassVar[dict[str, str]] = {
+        **SURVIVAL_SHAPING_RANGES,
+        "gamma": "(0, 1]",
+        "replay_size": "[1, inf)",
+        "batch_size": "[1, inf)",
+        "updates_per_step": "[1, inf)",
+        "learning_starts": "[0, inf)",
+        "reward_scale": "(0, 1e6]",
+        "ou_theta": "[0, 1]",
+        "ou_mu": "[-1, 1]",  # excitations are in [0, 1]
+        "ou_sigma": "[0, 10]",
+        "param_noise_std": "[0, 10]",
+        "param_noise_target": "[0, 10]",
+        "param_noise_interval": "[1, inf)",
+    }
+
     def __post_init__(self):
         check_finite_floats(self, "algo.")  # a subclass's fields too
-        for name in ("replay_size", "batch_size", "updates_per_step", "param_noise_interval"):
-            if getattr(self, name) < 1:
-                raise ValueError(f"algo.{name} must be >= 1, got {getattr(self, name)}")
-        if not 0.0 < self.gamma <= 1.0:
-            raise ValueError(f"algo.gamma must be in (0, 1], got {self.gamma}")
-        if not self.reward_scale > 0:
-            raise ValueError(f"algo.reward_scale must be > 0, got {self.reward_scale}")
-        if not 0.0 <= self.ou_theta <= 1.0:
-            raise ValueError(f"algo.ou_theta must be in [0, 1], got {self.ou_theta}")
-        self.check_survival_shaping()
-        for name in ("learning_starts", "ou_sigma", "param_noise_std", "param_noise_target"):
-            if getattr(self, name) < 0:
-                raise ValueError(f"algo.{name} must be >= 0, got {getattr(self, name)}")
+        check_ranges(self, self.RANGES, "algo.")
 
 
 class Agent(Protocol):

@@ -38,7 +38,7 @@ import dataclasses
 import functools
 import math
 from collections.abc import Callable
-from typing import Any
+from typing import Any, ClassVar
 
 import jax
 import jax.numpy as jnp
@@ -46,9 +46,9 @@ import numpy as np
 from brax.envs.base import Env, State, Wrapper
 
 from l2r_jax.agents.networks import ACTIVATIONS
-from l2r_jax.checks import check_finite_floats
+from l2r_jax.checks import check_finite_floats, check_layer_sizes, check_ranges
 from l2r_jax.compat import install_jax_shims_for_brax
-from l2r_jax.envs.wrappers import SurvivalShapingSettings, survival_shaped
+from l2r_jax.envs.wrappers import SURVIVAL_SHAPING_RANGES, SurvivalShapingSettings, survival_shaped
 
 _STATS = ("episode_metrics", "episode_done")
 LOSSES = ("policy_loss", "v_loss", "entropy_loss", "total_loss", "kl_mean")  # brax's, as train/<name> metrics
@@ -88,33 +88,35 @@ class PPOConfig(SurvivalShapingSettings):
     vf_loss_coefficient: float = 0.5
     normalize_advantage: bool = True
 
+    # each numeric setting's range (checks.check_ranges)
+    RANGES: ClassVar[dict[str, str]] = {
+        **SURVIVAL_SHAPING_RANGES,
+        "gamma": "(0, 1]",
+        "gae_lambda": "[0, 1]",
+        "learning_rate": "(0, 1]",
+        "entropy_cost": "[0, 10]",
+        "clipping_epsilon": "(0, 10]",
+        "unroll_length": "[1, inf)",
+        "batch_size": "[1, inf)",
+        "num_minibatches": "[1, inf)",
+        "num_updates_per_batch": "[1, inf)",
+        "normalizer_warmup": "[0, inf)",
+        "reward_scale": "(0, 1e6]",
+        "max_grad_norm": "[0, inf)",  # 0: no clipping
+        "vf_loss_coefficient": "[0, 1e3]",
+    }
+
     def __post_init__(self):
         check_finite_floats(self, "algo.")
-        for name in ("policy_hidden", "value_hidden"):
-            sizes = getattr(self, name)
-            if not sizes or min(sizes) < 1:
-                raise ValueError(f"algo.{name} must be a non-empty list of positive sizes, got {sizes}")
-            object.__setattr__(self, name, tuple(sizes))  # Hydra/OmegaConf hands lists: configs compare equal
+        check_layer_sizes(self, ("policy_hidden", "value_hidden"), "algo.")
+        for name in ("policy_hidden", "value_hidden"):  # Hydra/OmegaConf hands lists: configs compare equal
+            object.__setattr__(self, name, tuple(getattr(self, name)))
         if self.activation not in ACTIVATIONS:  # those a policy file can run; brax's default is swish
             raise ValueError(f"algo.activation must be one of {sorted(ACTIVATIONS)}, got {self.activation!r}")
-        if not 0.0 < self.gamma <= 1.0:
-            raise ValueError(f"algo.gamma must be in (0, 1], got {self.gamma}")
-        if not 0.0 <= self.gae_lambda <= 1.0:
-            raise ValueError(f"algo.gae_lambda must be in [0, 1], got {self.gae_lambda}")
-        for name in ("learning_rate", "clipping_epsilon", "reward_scale"):
-            if not getattr(self, name) > 0:
-                raise ValueError(f"algo.{name} must be > 0, got {getattr(self, name)}")
-        self.check_survival_shaping()
-        for name in ("entropy_cost", "max_grad_norm", "vf_loss_coefficient"):
-            if not getattr(self, name) >= 0:
-                raise ValueError(f"algo.{name} must be >= 0, got {getattr(self, name)}")
-        for name in ("unroll_length", "batch_size", "num_minibatches", "num_updates_per_batch"):
-            if getattr(self, name) < 1:
-                raise ValueError(f"algo.{name} must be >= 1, got {getattr(self, name)}")
-        if self.normalizer_warmup < 0 or (self.normalizer_warmup and not self.normalize_obs):
+        check_ranges(self, self.RANGES, "algo.")
+        if self.normalizer_warmup and not self.normalize_obs:
             raise ValueError(
-                f"algo.normalizer_warmup must be >= 0, and 0 without algo.normalize_obs, got "
-                f"{self.normalizer_warmup}"
+                f"algo.normalizer_warmup must be 0 without algo.normalize_obs, got {self.normalizer_warmup}"
             )
 
     def check_num_envs(self, num_envs: int):

@@ -275,9 +275,20 @@ class RunEnv(Env):
         return mdl.ligament_torques(jnp, data.qpos[lay.qpos[3:]], data.qvel[lay.qvel[3:]], self._lig_params)
 
     def step(self, state: State, action: jax.Array) -> State:
-        """One 10 ms control step; matrix products at ``config.physics_precision``."""
+        """One 10 ms control step; matrix products at ``config.physics_precision``. ``action``: the
+        18 excitations, of shape ``state.obs.shape[:-1] + (18,)`` (``(18,)`` for one env, under
+        ``jax.vmap`` too); another shape raises ValueError when traced, never broadcasts."""
+        self._check_action(state, action)
         with jax.default_matmul_precision(MATMUL_PRECISIONS[self.config.physics_precision]):
             return self._step(state, action)
+
+    def _check_action(self, state: State, action) -> None:
+        """ValueError naming both shapes unless ``action`` is the state's batch shape + (18,)."""
+        batch, got = tuple(jnp.shape(state.obs))[:-1], tuple(jnp.shape(action))
+        want = (*batch, self.action_size)
+        if got != want:
+            of_batch = f" (the state's batch shape {batch} + ({self.action_size},))" if batch else ""
+            raise ValueError(f"action must have shape {want}{of_batch}, got {got}")
 
     def _step(self, state: State, action: jax.Array) -> State:
         lay = self.layout

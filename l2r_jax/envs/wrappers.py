@@ -124,10 +124,9 @@ class SurvivalShapingSettings:
     alive_bonus: float = 0.0
     fall_penalty: float = 0.0
 
-    def check_survival_shaping(self):
-        for name in ("alive_bonus", "fall_penalty"):
-            if not getattr(self, name) >= 0:
-                raise ValueError(f"algo.{name} must be >= 0, got {getattr(self, name)}")
+
+# their ranges (m), in the algorithms' RANGES (l2r_jax.checks.check_ranges)
+SURVIVAL_SHAPING_RANGES = {"alive_bonus": "[0, 10]", "fall_penalty": "[0, 1000]"}
 
 
 def survival_shaped(env: Env, alive_bonus: float = 0.0, fall_penalty: float = 0.0) -> Env:

@@ -129,6 +129,9 @@ def _run(cfg: DictConfig) -> None:
         sys.exit(f"train.py: bad configuration: {e}")
     try:
         run_dir = loop.train(train_cfg)
+    except run_folder.AlreadyTrained as e:
+        print(f"train.py: {e}", file=sys.stderr)
+        return
     except (run_folder.RunDirError, loop.TrainingDiverged) as e:
         sys.exit(f"train.py: {e}")
     except loop.TrainingInterrupted as e:

@@ -6,12 +6,12 @@ from __future__ import annotations
 import dataclasses
 import json
 from pathlib import Path
-from typing import Any
+from typing import Any, ClassVar
 
 import jax
 
 from l2r_jax.agents import ddpg, naf, ppo
-from l2r_jax.checks import check_finite_floats
+from l2r_jax.checks import check_finite_floats, check_ranges
 from l2r_jax.envs.task import ENV_CONFIG_BEFORE, EnvConfig, check_matmul_precision
 from l2r_jax.training.evaluate import EPISODE_STEPS
 
@@ -69,27 +69,29 @@ class TrainConfig:
     # "float32", or "default": JAX's (TF32 on recent GPUs, its documentation says; float32 on CPU).
     network_precision: str = "float32"
 
+    # each numeric setting's range (checks.check_ranges): env steps, counts, seeds, minutes
+    RANGES: ClassVar[dict[str, str]] = {
+        "num_envs": "[1, inf)",
+        "total_steps": "[1, inf)",
+        "steps_per_epoch": "[1, inf)",
+        "seed": "[0, 4294967295]",  # a uint32, as jax.random.PRNGKey takes it
+        "checkpoint_every": "[1, inf)",
+        "eval_every": "[1, inf)",
+        "eval_at": "[1, inf)",
+        "eval_envs": "[1, inf)",
+        "eval_seed": "[0, 4294967295]",
+        "eval_episode_steps": "[1, 100000]",  # control steps (10 ms): up to 1000 s
+        "eval_action_noise": "[0, 1]",  # excitations are in [0, 1]
+        "max_minutes": "[0, inf)",  # or None: no limit
+        "num_devices": "[0, inf)",  # 0: every visible one
+    }
+
     def __post_init__(self):
         check_matmul_precision("network_precision", self.network_precision)
-        for name in (
-            "num_envs",
-            "total_steps",
-            "steps_per_epoch",
-            "checkpoint_every",
-            "eval_every",
-            "eval_envs",
-        ):
-            if getattr(self, name) < 1:
-                raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
-        if self.num_devices < 0:
-            raise ValueError(f"num_devices must be >= 0 (0: all visible), got {self.num_devices}")
-        if any(s < 1 for s in self.eval_at):
-            raise ValueError(f"eval_at must hold env steps >= 1, got {list(self.eval_at)}")
         check_finite_floats(self)
-        if self.eval_action_noise < 0:
-            raise ValueError(f"eval_action_noise must be >= 0, got {self.eval_action_noise}")
-        if self.max_minutes is not None and self.max_minutes < 0:
-            raise ValueError(f"max_minutes must be >= 0 (or null: no limit), got {self.max_minutes}")
+        check_ranges(self, self.RANGES)
+        if not self.eval_episode_steps:
+            raise ValueError("eval_episode_steps must hold at least one episode length (control steps)")
         if self.distributed.num_processes > 1:
             if self.run_dir is None and self.resume is None:
                 raise ValueError(
@@ -143,17 +145,26 @@ def jsonable(x):
 OFFPOLICY_ADDED = {"alive_bonus": 0.0, "fall_penalty": 0.0, "ou_sigma_spread": False}
 
 
+class RunDirError(ValueError):
+    """A run directory that cannot be used as asked (exists, holds nothing to resume, is damaged)."""
+
+
 def saved_config(run_dir: str | Path) -> dict[str, Any]:
     """``run_dir/config.json``, with the values that runs from before a setting trained with:
     one device, JAX's default matmul precision for the networks, noise-free evaluations, the env
     settings of ``EnvConfig.from_saved`` (MuJoCo's own physics at JAX's precision, ...), and for
-    DDPG and NAF (an ``algo`` with ``ou_sigma``) ``OFFPOLICY_ADDED``."""
-    saved = {
-        "devices": 1,
-        "network_precision": "default",
-        "eval_action_noise": 0.0,
-        **json.loads((Path(run_dir) / "config.json").read_text()),
-    }
+    DDPG and NAF (an ``algo`` with ``ou_sigma``) ``OFFPOLICY_ADDED``. RunDirError naming the file
+    when it is missing or not a JSON object."""
+    path = Path(run_dir) / "config.json"
+    try:
+        recorded = json.loads(path.read_text())
+    except FileNotFoundError:
+        raise RunDirError(f"{path} is missing: {run_dir} is not a run folder") from None
+    except (json.JSONDecodeError, UnicodeDecodeError) as e:
+        raise RunDirError(f"{path} is not valid JSON ({e}); the file is damaged or truncated") from None
+    if not isinstance(recorded, dict):
+        raise RunDirError(f"{path} holds no settings object")
+    saved = {"devices": 1, "network_precision": "default", "eval_action_noise": 0.0, **recorded}
     saved["env"] = {**ENV_CONFIG_BEFORE, **saved.get("env", {})}
     EnvConfig.from_saved({"obs": TRAIN_OBS, **saved["env"]})  # ValueError on an unknown or bad setting
     if "ou_sigma" in saved.get("algo", {}):

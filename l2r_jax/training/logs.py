@@ -27,10 +27,12 @@ class RunLog:
             text = self.path.read_text()
             complete = text[: text.rfind("\n") + 1]  # a run killed mid-write leaves a partial last line
             rows = [r for r in csv.DictReader(complete.splitlines()) if int(r["env_steps"]) <= resume_step]
-        with self.path.open("w", newline="") as f:  # rewritten without the rows after the checkpoint
+        partial = self.path.with_suffix(".csv.part")  # rewritten without the rows after the checkpoint,
+        with partial.open("w", newline="") as f:  # whole or not at all (a kill now keeps the old file)
             writer = csv.DictWriter(f, self.columns)
             writer.writeheader()
             writer.writerows(rows)
+        partial.replace(self.path)
         self.tb = SummaryWriter(str(run_dir / "tb"), purge_step=resume_step)
         append_system_record(run_dir / "system.jsonl", resume_step or 0)
 

@@ -9,9 +9,10 @@ epochs of whole updates, see ``_train_ppo``), and around them, the same for ever
 - ``run_dir/system.jsonl``: the package versions, devices and host CPU of each start and resume
   (``l2r_jax.training.system``);
 - ``run_dir/checkpoints/<env_steps>``: Orbax checkpoints every ``checkpoint_every`` env steps
-  and at the end. DDPG and NAF save the whole training state, and ``resume=run_dir`` gives the
-  same numbers as a run that was never interrupted; PPO saves networks and normalizer, and
-  resume is a warm start (``_train_ppo``);
+  and at the end, their files' digests in ``run_dir/checkpoint_digests.json``, checked on resume
+  (``checkpoints.restore_intact``). DDPG and NAF save the whole training state, and
+  ``resume=run_dir`` gives the same numbers as a run that was never interrupted; PPO saves
+  networks and normalizer, and resume is a warm start (``_train_ppo``);
 - ``run_dir/policy.npz`` (``l2r_jax.policy``, no pickle) and ``run_dir/learning_curve.png`` at
   the end; ``run_dir/config.json``, the resolved configuration;
 - ``run_dir/policy_best.npz``: the policy of the evaluation with the greatest mean distance in
@@ -258,11 +259,10 @@ def _train_offpolicy(cfg: TrainConfig, run_dir: Path, stop: StopOnSignal) -> int
             "wall_s": jnp.zeros(()),
         }
     manager, resume_step = checkpoints.open_manager(cfg, run_dir)
-    ckpt = (
-        checkpoints.restore(manager, resume_step, init)
-        if resume_step is not None
-        else (init() if mesh else jax.jit(init)())
-    )
+    if resume_step is not None:  # the newest intact checkpoint: newer, damaged ones are set aside
+        resume_step, ckpt = checkpoints.restore_intact(manager, init, run_dir)
+    else:
+        ckpt = init() if mesh else jax.jit(init)()
     run_folder.check_time_left(cfg, float(ckpt["wall_s"]))
     state = ckpt["state"]
     if (
@@ -353,8 +353,8 @@ def _train_ppo(cfg: TrainConfig, run_dir: Path, stop: StopOnSignal) -> int:
     }
     manager, resume_step = checkpoints.open_manager(cfg, run_dir)
     start, params, wall0 = 0, None, 0.0
-    if resume_step is not None:
-        ckpt = checkpoints.restore(manager, resume_step, init)
+    if resume_step is not None:  # the newest intact checkpoint: newer, damaged ones are set aside
+        resume_step, ckpt = checkpoints.restore_intact(manager, init, run_dir)
         start, params, wall0 = resume_step, ckpt["params"], float(ckpt["wall_s"])
         run_folder.check_time_left(cfg, wall0)
     log = RunLog(
