@@ -1,7 +1,9 @@
-"""Run an exported policy on the CPU: plain C MuJoCo (``CpuRunEnv``), numpy forward pass, no JAX.
+"""Run an exported policy on the CPU: plain C MuJoCo (``CpuRunEnv``), numpy forward pass, no JAX;
+or, with ``--sim opensim``, in OpenSim 4.6 itself (``ReferenceEnv``, the 2017 env).
 
     python -m l2r_jax.run policy.npz --episodes 5 --seed 0
     python -m l2r_jax.run policy.npz --difficulty 2 --max-obstacles 10 --video run.mp4 --plot run.png
+    python -m l2r_jax.run policy.npz --sim opensim --episodes 8 --jobs 2
 
 Prints one JSON line per episode (``episode``, ``seed``, ``distance_m``: pelvis x progress,
 ``steps``: control steps of 10 ms, ``score``: sum of rewards, ``fell``, ``difficulty``, ...) and
@@ -10,6 +12,8 @@ video rendering included). Episode e runs the graded course of seed S + e (``obs
 Difficulty, obstacles, 2017 quirks, frame skip, episode length and physics default to the settings
 saved in the policy (``meta["env"]``; a policy that records no physics was trained on "mujoco");
 another ``--difficulty`` is allowed and said so on stderr, another ``--physics`` with a warning.
+On OpenSim (``--sim opensim``, the ``reference`` extra) episodes run one at a time, or in
+``--jobs`` processes; ``--video`` replays the OpenSim coordinates in the MJCF (``PoseReplay``).
 
 Library use: ``make_env(policy)`` and ``run_episode(policy, env, seed, record=True)``.
 """
@@ -48,9 +52,43 @@ def env_config(policy: Policy, **settings) -> EnvConfig:
     return dataclasses.replace(saved, **{k: v for k, v in settings.items() if v is not None})
 
 
-def make_env(policy: Policy, **settings) -> CpuRunEnv:
-    """A ``CpuRunEnv`` of ``env_config(policy, **settings)``."""
-    return CpuRunEnv(env_config(policy, **settings))
+SIMULATORS = ("mujoco", "opensim")  # C MuJoCo (CpuRunEnv), OpenSim 4.6 (ReferenceEnv)
+
+
+def make_env(policy: Policy, sim: str = "mujoco", **settings):
+    """The env of ``env_config(policy, **settings)`` in ``sim``: a ``CpuRunEnv`` ("mujoco": C MuJoCo on
+    the config's physics) or a ``ReferenceEnv`` ("opensim": OpenSim 4.6, the 2017 env itself; it
+    needs the ``reference`` extra: ImportError saying so)."""
+    if sim not in SIMULATORS:
+        raise ValueError(f"sim must be one of {SIMULATORS}, got {sim!r}")
+    config = env_config(policy, **settings)
+    if sim == "opensim":
+        from l2r_jax.opensim.reference import ReferenceEnv
+
+        return ReferenceEnv(config)
+    return CpuRunEnv(config)
+
+
+class PoseReplay:
+    """A C MuJoCo model that shows an OpenSim episode: ``self(env)`` sets its pose to the
+    ``ReferenceEnv``'s coordinates and obstacles (``model.set_pose``, kinematics only) and returns
+    itself, with ``model`` and ``data`` as ``render.EpisodeVideo`` reads them from a ``CpuRunEnv``."""
+
+    def __init__(self, n_slots: int):
+        from l2r_jax.envs import model as mdl
+
+        self._mdl = mdl
+        self.model = mdl.build(n_slots, physics="mujoco")
+        self.data = mdl.at_rest(self.model)
+        self._obstacle_mocap = mdl.layout(self.model).obstacle_mocap
+
+    def __call__(self, env) -> PoseReplay:
+        import mujoco
+
+        self._mdl.set_pose(self.model, self.data, env.coordinates())
+        self.data.mocap_pos[self._obstacle_mocap, :2] = env.obstacles[:, :2]
+        mujoco.mj_fwdPosition(self.model, self.data)
+        return self
 
 
 def policy_observation(layout: str, raw: np.ndarray, prev_raw: np.ndarray, env: CpuRunEnv) -> np.ndarray:
@@ -176,7 +214,13 @@ def run_episodes(
                     callback(env)
         order = sorted(running)
         actions = [running[i][1].act(policy, envs[i], k) for i in order]
-        for i, outcome in zip(order, step_many([envs[i] for i in order], actions)):
+        stepping = [envs[i] for i in order]
+        outcomes = (
+            step_many(stepping, actions)
+            if isinstance(envs[0], CpuRunEnv)
+            else [env.step(a) for env, a in zip(stepping, actions)]
+        )
+        for i, outcome in zip(order, outcomes):
             index, episode = running[i]
             done = episode.advance(envs[i], outcome)
             if callback is not None:
@@ -185,6 +229,39 @@ def run_episodes(
                 results[index] = episode.result()
                 del running[i]
     return results
+
+
+_WORKER: dict[str, Any] = {}  # an opensim_episodes worker process's policy and env
+
+
+def _start_worker(policy_path: str, settings: dict) -> None:
+    _WORKER["policy"] = policy = load_policy(policy_path)
+    _WORKER["env"] = make_env(policy, "opensim", **settings)
+
+
+def _worker_episode(seed: int) -> dict[str, Any]:
+    return run_episode(_WORKER["policy"], _WORKER["env"], seed)
+
+
+def opensim_episodes(policy_path: str, seeds, jobs: int, env=None, **settings) -> list[dict[str, Any]]:
+    """``run_episode`` in OpenSim (``ReferenceEnv``) for each of ``seeds``, in ``jobs`` processes at
+    once (each loads the policy file and builds its env of ``settings``); results in ``seeds``'
+    order. With ``jobs=1`` they run here, in ``env`` if given."""
+    seeds = list(seeds)
+    if jobs == 1 or len(seeds) < 2:
+        policy = load_policy(policy_path)
+        env = env if env is not None else make_env(policy, "opensim", **settings)
+        return [run_episode(policy, env, s) for s in seeds]
+    import multiprocessing
+    from concurrent.futures import ProcessPoolExecutor
+
+    with ProcessPoolExecutor(
+        min(jobs, len(seeds)),
+        mp_context=multiprocessing.get_context("spawn"),  # no OpenSim state shared with this process
+        initializer=_start_worker,
+        initargs=(str(policy_path), settings),
+    ) as pool:
+        return list(pool.map(_worker_episode, seeds))
 
 
 def plot_suffixes() -> tuple[str, ...]:
@@ -232,6 +309,19 @@ def _parser() -> argparse.ArgumentParser:
         choices=PHYSICS,
         help=f"default: the policy's (its file's env.physics; {ENV_CONFIG_BEFORE['physics']!r} if it records none)",
     )
+    p.add_argument(
+        "--sim",
+        choices=SIMULATORS,
+        default="mujoco",
+        help="mujoco: C MuJoCo on the policy's physics (default); opensim: OpenSim 4.6, the 2017 env "
+        "itself (needs the reference extra)",
+    )
+    p.add_argument(
+        "--jobs",
+        type=int,
+        default=1,
+        help="with --sim opensim: episodes run in this many processes at once (default 1)",
+    )
     p.add_argument("--video", help="render the first episode to this .mp4 or .gif")
     p.add_argument("--plot", help="plot the first episode's joint angles and muscle activations to this .png")
     p.add_argument(
@@ -265,6 +355,12 @@ def main(argv=None) -> int:
         p.error("--render-every must be >= 1")
     if args.batch < 1:
         p.error("--batch must be >= 1")
+    if args.jobs < 1:
+        p.error("--jobs must be >= 1")
+    if args.sim == "opensim" and args.physics is not None:
+        p.error("--physics chooses l2r_jax's physics (--sim mujoco); --sim opensim is OpenSim's own")
+    if args.sim == "mujoco" and args.jobs != 1:
+        p.error("--jobs is for --sim opensim; --sim mujoco runs --batch episodes side by side")
     for flag, path, suffixes in (("--video", args.video, VIDEO_SUFFIXES), ("--plot", args.plot, None)):
         problem = path is not None and output_problem(path, suffixes or plot_suffixes())
         if problem:
@@ -275,18 +371,20 @@ def main(argv=None) -> int:
         return _fail(f"invalid policy file {e}")
     except OSError as e:
         return _fail(f"cannot read policy file {args.policy}: {e.strerror or e}")
+    settings = dict(
+        difficulty=args.difficulty,
+        max_obstacles=args.max_obstacles,
+        max_episode_steps=args.max_episode_steps,
+        physics=args.physics,
+    )
     try:
-        env = make_env(
-            policy,
-            difficulty=args.difficulty,
-            max_obstacles=args.max_obstacles,
-            max_episode_steps=args.max_episode_steps,
-            physics=args.physics,
-        )
+        env = make_env(policy, args.sim, **settings)
     except ValueError as e:
         return _fail(f"{args.policy}: {e}")
+    except ImportError as e:
+        return _fail(f"--sim opensim: {e}")
     trained_on = env_config(policy).physics
-    if env.config.physics != trained_on:
+    if args.sim == "mujoco" and env.config.physics != trained_on:
         print(
             f"warning: running on the {env.config.physics} physics a policy trained on the "
             f"{trained_on} physics: distances are not comparable",
@@ -299,14 +397,20 @@ def main(argv=None) -> int:
             f"{policy_difficulty}",
             file=sys.stderr,
         )
-    video = None
+    video = callback = None
     if args.video:
+        view = PoseReplay(env.n_slots) if args.sim == "opensim" else None
         try:
             video = _render.EpisodeVideo(
-                env.model, args.video, every=args.render_every, width=args.width, height=args.height
+                env.model if view is None else view.model,
+                args.video,
+                every=args.render_every,
+                width=args.width,
+                height=args.height,
             )
         except (_render.RenderUnavailable, ValueError, OSError) as e:
             return _fail(f"cannot write video {args.video}: {e}")
+        callback = video if view is None else (lambda e: video(view(e)))
     results, wall = [], 0.0
 
     def report(e: int, out: dict) -> None:
@@ -327,7 +431,7 @@ def main(argv=None) -> int:
         first = 0
         if video is not None or args.plot is not None:  # the first episode alone, recorded or rendered
             t0 = time.perf_counter()
-            out = run_episode(policy, env, args.seed, record=args.plot is not None, callback=video)
+            out = run_episode(policy, env, args.seed, record=args.plot is not None, callback=callback)
             wall += time.perf_counter() - t0
             if video is not None:
                 video.close()
@@ -338,18 +442,13 @@ def main(argv=None) -> int:
             report(0, out)
             first = 1
         seeds = [args.seed + e for e in range(first, args.episodes)]
-        envs = [env] + [
-            make_env(
-                policy,
-                difficulty=args.difficulty,
-                max_obstacles=args.max_obstacles,
-                max_episode_steps=args.max_episode_steps,
-                physics=args.physics,
-            )
-            for _ in range(min(args.batch, len(seeds)) - 1)
-        ]
         t0 = time.perf_counter()
-        outs = run_episodes(policy, envs, seeds) if seeds else []
+        if args.sim == "opensim":
+            outs = opensim_episodes(args.policy, seeds, args.jobs, env, **settings)
+        else:
+            side_by_side = min(args.batch, len(seeds))
+            envs = [env] + [make_env(policy, **settings) for _ in range(side_by_side - 1)]
+            outs = run_episodes(policy, envs, seeds) if seeds else []
         wall += time.perf_counter() - t0
         for e, out in enumerate(outs, start=first):
             report(e, out)
@@ -367,7 +466,9 @@ def main(argv=None) -> int:
         "max_obstacles": env.config.max_obstacles,
         "frame_skip": env.config.frame_skip,
         "obs_layout": policy.obs_layout,
-        "physics": env.config.physics,
+        "sim": args.sim,
+        "physics": env.config.physics if args.sim == "mujoco" else None,
+        "physics_trained_on": trained_on,
         "mean_distance_m": float(dist.mean()),
         "std_distance_m": float(dist.std()),
         "mean_steps": total_steps / len(results),

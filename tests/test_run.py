@@ -414,3 +414,49 @@ def test_same_trajectory_as_the_mjx_env(policy_files, mjx_closed_loop, seed):
             assert mjx_end is not None and abs(mjx_end - cpu_end) <= 1, (layout, cpu_end, mjx_end)
         else:
             assert mjx_end is None or mjx_end >= AGENT_STEPS - 1, (layout, cpu_end, mjx_end)
+
+
+# -- on OpenSim 4.6 (--sim opensim) ---------------------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def opensim():
+    return pytest.importorskip(
+        "opensim", reason="--sim opensim runs OpenSim 4.6: pip install -e '.[reference]'"
+    )
+
+
+def json_lines(text: str) -> list[dict]:
+    return [json.loads(line) for line in text.splitlines() if line.startswith("{")]
+
+
+def test_the_runner_on_opensim_prints_what_it_prints_on_mujoco(opensim, tmp_path, capsys):
+    path = tmp_path / "p.npz"
+    random_policy(path, env={"difficulty": 0, "max_obstacles": 3})
+    runs = {}
+    for sim, extra in (("mujoco", []), ("opensim", ["--jobs", "2"])):
+        assert main([str(path), "--sim", sim, "--episodes", "2", "--max-episode-steps", "50", *extra]) == 0
+        runs[sim] = json_lines(capsys.readouterr().out)
+    mujoco, opensim_run = runs["mujoco"], runs["opensim"]
+    assert [set(r) for r in opensim_run] == [set(r) for r in mujoco]
+    assert [r["steps"] for r in opensim_run[:2]] == [50, 50] and not any(r["fell"] for r in opensim_run[:2])
+    summary = opensim_run[-1]
+    assert (summary["sim"], summary["physics"], summary["physics_trained_on"]) == ("opensim", None, "opensim")
+    assert summary["episodes"] == 2 and summary["steps_per_s"] > 0
+    # the same course and policy: the two simulators stay within a few cm over 0.5 s
+    assert abs(summary["mean_distance_m"] - mujoco[-1]["mean_distance_m"]) < 0.05
+
+
+def test_opensim_and_the_mjx_env_start_from_the_same_observation(opensim, flat, tmp_path):
+    policy = random_policy(tmp_path / "p.npz", "raw41", env={"difficulty": 0})
+    reference = make_env(policy, "opensim").reset(seed=0)
+    np.testing.assert_allclose(reference, np.asarray(flat.reset_batch().obs[0]), atol=2e-4)
+
+
+def test_the_runner_names_what_sim_opensim_needs(tmp_path, capsys, monkeypatch):
+    path = tmp_path / "p.npz"
+    random_policy(path)
+    monkeypatch.setitem(sys.modules, "opensim", None)  # as where OpenSim is not installed
+    assert main([str(path), "--sim", "opensim"]) == 2
+    [line] = capsys.readouterr().err.splitlines()
+    assert line.startswith("error: --sim opensim: ReferenceEnv needs OpenSim 4.6") and "[reference]" in line

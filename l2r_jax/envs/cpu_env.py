@@ -25,8 +25,10 @@ from l2r_jax.envs.task import (
     NO_OBSTACLE,
     EnvConfig,
     collision_radii,
+    course_ahead,
     episode_end,
     fill_slots,
+    obstacles_ahead,
     strength_scale,
     substeps,
 )
@@ -101,9 +103,7 @@ class CpuRunEnv:
         )
         self.strength = np.ones(2) if strength is None else np.asarray(strength, dtype=float).reshape(2)
         self._apply_course()
-        self._ahead = [
-            (x + r, [x, y, r]) for (x, y, r), on in zip(self.obstacles.tolist(), self.active.tolist()) if on
-        ]
+        self._ahead = course_ahead(self.obstacles, self.active)
         mocap_pos = np.zeros((self.model.nmocap, 3))
         mocap_pos[self.layout.obstacle_mocap, :2] = self.obstacles[:, :2]
         userdata = (
@@ -144,15 +144,8 @@ class CpuRunEnv:
         )[self._gather]
 
     def obstacles_ahead(self, pelvis_x: float, n: int) -> list[list[float]]:
-        """The first ``n`` active obstacles with x + radius >= ``pelvis_x``, in x order, as
-        [x - pelvis_x, y, radius] (m): what the observations see ahead."""
-        rows = []
-        for end, (x, y, r) in self._ahead:
-            if end >= pelvis_x:
-                rows.append([x - pelvis_x, y, r])
-                if len(rows) == n:
-                    break
-        return rows
+        """``task.obstacles_ahead`` of this episode's course: what the observations see ahead."""
+        return obstacles_ahead(self._ahead, pelvis_x, n)
 
     def activations(self) -> np.ndarray:
         """(18,) the muscles' activation states (a copy), action order."""

@@ -138,6 +138,21 @@ def at_rest(
     return d
 
 
+def set_pose(m: mujoco.MjModel, d: mujoco.MjData, coordinates: dict[str, float]) -> None:
+    """``d.qpos`` at the keyframe with the named joints at ``coordinates`` (rad or m, OpenSim's
+    coordinate names, which the MJCF's joints keep; names the MJCF lacks, such as the locked
+    lumbar, are skipped) and each knee slide where its joint equality puts it; no forward pass."""
+    mujoco.mj_resetDataKeyframe(m, d, 0)
+    for name, value in coordinates.items():
+        if mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, name) >= 0:
+            d.joint(name).qpos[0] = value
+    for e in range(m.neq):
+        if m.eq_type[e] == mujoco.mjtEq.mjEQ_JOINT:
+            slide, knee = m.jnt_qposadr[m.eq_obj1id[e]], m.jnt_qposadr[m.eq_obj2id[e]]
+            offset = np.polynomial.polynomial.polyval(d.qpos[knee] - m.qpos0[knee], m.eq_data[e, :5])
+            d.qpos[slide] = m.qpos0[slide] + offset
+
+
 def layout(m: mujoco.MjModel) -> Layout:
     def jid(name):
         return mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, name)

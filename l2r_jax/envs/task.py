@@ -198,6 +198,25 @@ OBSTACLE_RADIUS_2017 = 0.1
 OBSTACLE_HUNT_CROSSLEY = (1e7, 1e-5, 0.0, 0.0, 0.0, 0.01)  # stiffness 1e6 / r at r = 0.1 m
 
 
+def course_ahead(obstacles, active) -> list[tuple[float, list[float]]]:
+    """(x + radius, [x, y, radius]) of each active obstacle (m) of numpy ``obstacles`` (n_slots, 3)
+    and ``active`` (n_slots,), in slot order (x order): what
+    ``obstacles_ahead`` searches, computed once per course."""
+    return [(x + r, [x, y, r]) for (x, y, r), on in zip(obstacles.tolist(), active.tolist()) if on]
+
+
+def obstacles_ahead(course: list[tuple[float, list[float]]], pelvis_x: float, n: int) -> list[list[float]]:
+    """The first ``n`` obstacles of ``course_ahead`` with x + radius >= ``pelvis_x``, in x order, as
+    [x - pelvis_x, y, radius] (m): what the observations see ahead."""
+    rows = []
+    for end, (x, y, r) in course:
+        if end >= pelvis_x:
+            rows.append([x - pelvis_x, y, r])
+            if len(rows) == n:
+                break
+    return rows
+
+
 def fill_slots(xp, obstacles, n_slots: int):
     """(obstacles (n_slots, 3) x-sorted then parked, active (n_slots,)) from k <= n_slots rows."""
     k = obstacles.shape[0]

@@ -359,22 +359,13 @@ def mujoco_path_lengths(m, coords: dict[str, np.ndarray]) -> np.ndarray:
     """
     import mujoco
 
+    from l2r_jax.envs.model import set_pose
+
     d = mujoco.MjData(m)
     n = len(next(iter(coords.values())))
     out = np.zeros((n, m.ntendon))
-    slides = [
-        (m.jnt_qposadr[m.eq_obj1id[e]], m.jnt_qposadr[m.eq_obj2id[e]], m.eq_data[e, :5])
-        for e in range(m.neq)
-        if m.eq_type[e] == mujoco.mjtEq.mjEQ_JOINT
-    ]
     for i in range(n):
-        mujoco.mj_resetDataKeyframe(m, d, 0)
-        for name, values in coords.items():
-            d.joint(name).qpos[0] = values[i]
-        for slide, knee, poly in slides:
-            d.qpos[slide] = m.qpos0[slide] + np.polynomial.polynomial.polyval(
-                d.qpos[knee] - m.qpos0[knee], poly
-            )
+        set_pose(m, d, {name: values[i] for name, values in coords.items()})
         mujoco.mj_fwdPosition(m, d)
         out[i] = d.ten_length
     return out

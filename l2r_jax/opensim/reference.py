@@ -23,6 +23,7 @@ one muscle of the model alone, over time.
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import types
 from pathlib import Path
@@ -41,9 +42,11 @@ from l2r_jax.envs.task import (
     RIGHT_PSOAS,
     UNUSED_RADIUS,
     EnvConfig,
+    course_ahead,
     episode_end,
     fill_slots,
     observation,
+    obstacles_ahead,
 )
 from l2r_jax.envs.task import reward as task_reward
 from l2r_jax.names import FOOT_SPHERES, MUSCLE_NAMES
@@ -127,26 +130,25 @@ def _add_obstacle(osim, model, i: int):
 
 
 class ReferenceEnv:
-    """``ReferenceEnv(difficulty=0, max_obstacles=3, quirks_2017=True, accuracy=1e-3, ...)`` on OpenSim.
-
-    ``osim_path``: the original ``gait9dof18musc.osim``; default ``l2r_jax.opensim.original.fetch()``.
+    """``ReferenceEnv(config=None, *, accuracy=1e-3, osim_path=None, **settings)`` on OpenSim:
+    ``CpuRunEnv``'s interface (``reset(seed)``, ``step(action)``, ``obstacles_ahead``,
+    ``activations``) over the 2017 env. Of the ``EnvConfig`` (``config`` with ``settings`` such as
+    ``difficulty=2`` instead) it simulates difficulty, obstacles, quirks and episode length; the
+    physics fields do not apply (OpenSim is the physics), ``obs`` and ``frame_skip`` are for the
+    runner. ``osim_path``: the original ``gait9dof18musc.osim``; default
+    ``l2r_jax.opensim.original.fetch()``.
     """
 
     def __init__(
         self,
-        difficulty: int = 0,
-        max_obstacles: int = 3,
-        quirks_2017: bool = True,
+        config: EnvConfig | None = None,
+        *,
         accuracy: float = 1e-3,
-        max_episode_steps: int = 1000,
         osim_path: str | Path | None = None,
+        **settings,
     ):
-        self.config = EnvConfig(
-            difficulty=difficulty,
-            max_obstacles=max_obstacles,
-            quirks_2017=quirks_2017,
-            max_episode_steps=max_episode_steps,
-        )
+        self.config = config = dataclasses.replace(EnvConfig.of(config), **settings)
+        difficulty, max_obstacles, quirks_2017 = config.difficulty, config.max_obstacles, config.quirks_2017
         if not accuracy > 0:
             raise ValueError(f"accuracy must be positive, got {accuracy!r}")
         self.accuracy = accuracy
@@ -167,6 +169,7 @@ class ReferenceEnv:
             model.getMuscles().get(i) for i in (LEFT_PSOAS_2017 if quirks_2017 else LEFT_PSOAS, RIGHT_PSOAS)
         ]  # left, right
         self._max_force = [m.getMaxIsometricForce() for m in self._scaled]  # N
+        self._muscles = [model.getMuscles().get(name) for name in MUSCLE_NAMES]  # action order
         self._brain = _add_controller(osim, model)
         self.n_slots = num_obstacles(difficulty, max_obstacles)
         self._slots = [_add_obstacle(osim, model, i) for i in range(self.n_slots)]
@@ -198,6 +201,7 @@ class ReferenceEnv:
             drawn, drawn_strength = np.asarray(obstacles, dtype=float).reshape(-1, 3), (1.0, 1.0)
         left, right = drawn_strength if strength is None else map(float, strength)
         self._obstacles, self._active = fill_slots(np, drawn, self.n_slots)
+        self._ahead = course_ahead(self._obstacles, self._active)
         self._strength = (float(left), float(right))
         self._state = self._initial_state()
         self._steps = 0
@@ -249,10 +253,19 @@ class ReferenceEnv:
             "steps": self._steps,
             "time": self._state.getTime(),
             "integrator_failed": failed,
+            "nonfinite_sim": failed,  # the simulation could not go on: CpuRunEnv's name for it
             "fell": bool(fell),
             "truncation": bool(truncation),
         }
         return obs, float(reward), bool(done), info
+
+    def obstacles_ahead(self, pelvis_x: float, n: int) -> list[list[float]]:
+        """``task.obstacles_ahead`` of this episode's course: what the observations see ahead."""
+        return obstacles_ahead(self._ahead, pelvis_x, n)
+
+    def activations(self) -> np.ndarray:
+        """(18,) the muscles' activation states, action order."""
+        return np.array([m.getActivation(self._state) for m in self._muscles])
 
     def _integrate(self, final_time: float):
         """A new Manager from the current state to ``final_time``; None if the integration fails."""

@@ -1,0 +1,134 @@
+"""Transfer of exported policies to the challenge's simulator: MJX, C MuJoCo and OpenSim 4.6.
+
+    python benchmarks/transfer.py POLICY.npz [POLICY.npz ...] [--episodes 8] [--steps 1000] [--jobs 2] [--json out.json]
+
+For each policy, ``--episodes`` deterministic episodes of up to ``--steps`` control steps (10 ms)
+at the policy's difficulty (``--difficulty`` to change it), in three simulators: MJX on the
+default JAX device (float32, batched; ``l2r_jax.training.evaluate.make_episodes`` with the
+policy in numpy, ``benchmarks/eval_policy.py``), C MuJoCo (``l2r_jax.run.run_episodes``, the
+physics the policy was trained on) and OpenSim 4.6 (``l2r_jax.run.opensim_episodes``, the 2017
+env itself, ``--jobs`` processes). C MuJoCo and OpenSim run the graded courses of seeds
+``--seed`` + e; MJX the evaluation's courses drawn from ``--seed`` (at difficulty 0 every course is
+the same). A fall is an episode that ends before ``--steps``.
+
+One row per policy and simulator: mean and min distance (m), falls, mean control steps, wall
+time, and the OpenSim/MJX ratio of mean distances (what a policy keeps in the grader's simulator).
+Needs the ``reference`` extra (OpenSim 4.6, Python 3.11).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from pathlib import Path
+
+import jax
+import numpy as np
+from eval_policy import host_act, policy_env
+
+from l2r_jax import run
+from l2r_jax.policy import PolicyFileError, load_policy
+from l2r_jax.training.evaluate import make_episodes
+
+
+def mjx_episodes(policy, episodes: int, steps: int, seed: int, difficulty):
+    env, frame_skip = policy_env(policy, difficulty=difficulty, max_episode_steps=steps)
+    run_all = make_episodes(env, host_act(policy), episodes, seed, frame_skip, (steps,))
+    distance, survived = jax.device_get(run_all(None)[steps])
+    return np.asarray(distance, float), np.asarray(survived, int)
+
+
+def cpu_episodes(policy, episodes: int, steps: int, seed: int, difficulty):
+    seeds = range(seed, seed + episodes)
+    envs = [
+        run.make_env(policy, difficulty=difficulty, max_episode_steps=steps) for _ in range(min(64, episodes))
+    ]
+    out = run.run_episodes(policy, envs, seeds)
+    return np.array([r["distance_m"] for r in out]), np.array([r["steps"] for r in out])
+
+
+def opensim_episodes(path, episodes: int, steps: int, seed: int, difficulty, jobs: int):
+    seeds = range(seed, seed + episodes)
+    out = run.opensim_episodes(path, seeds, jobs, difficulty=difficulty, max_episode_steps=steps)
+    return np.array([r["distance_m"] for r in out]), np.array([r["steps"] for r in out])
+
+
+def row(name: str, trained_on: str, sim: str, steps: int, distance, survived, wall: float) -> dict:
+    return {
+        "policy": name,
+        "trained_on": trained_on,
+        "sim": sim,
+        "episodes": len(distance),
+        "distance_mean_m": float(distance.mean()),
+        "distance_min_m": float(distance.min()),
+        "falls": int((survived < steps).sum()),
+        "steps_mean": float(survived.mean()),
+        "wall_s": round(wall, 1),
+        "distance_m": distance.round(3).tolist(),
+        "steps": survived.tolist(),
+    }
+
+
+def main():
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("policies", type=Path, nargs="+")
+    p.add_argument("--episodes", type=int, default=8)
+    p.add_argument("--steps", type=int, default=1000, help="control steps per episode")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--difficulty", type=int, choices=(0, 1, 2), help="default: each policy's")
+    p.add_argument("--jobs", type=int, default=2, help="OpenSim processes (default 2)")
+    p.add_argument("--json", type=Path)
+    args = p.parse_args()
+    if args.episodes < 1 or args.steps < 1 or args.jobs < 1:
+        p.error("--episodes, --steps and --jobs must be >= 1")
+    policies = []
+    for path in args.policies:  # all loaded before any runs, so that a bad file stops it at once
+        try:
+            policies.append((path, load_policy(path)))
+        except (OSError, PolicyFileError) as e:
+            p.error(f"{path}: {e}")
+    print(
+        f"MJX on {jax.devices()[0].device_kind}; C MuJoCo and OpenSim 4.6 on the host; {args.steps}-step episodes\n"
+    )
+    print(
+        "| policy | trained on | sim | episodes | distance mean (m) | min | falls | steps mean | wall (s) | OpenSim / MJX |"
+    )
+    print("|---|---|---|---|---|---|---|---|---|---|")
+    rows = []
+    for path, policy in policies:
+        trained_on = run.env_config(policy).physics
+        sims = (
+            ("mjx", lambda: mjx_episodes(policy, args.episodes, args.steps, args.seed, args.difficulty)),
+            ("c_mujoco", lambda: cpu_episodes(policy, args.episodes, args.steps, args.seed, args.difficulty)),
+            (
+                "opensim",
+                lambda: opensim_episodes(
+                    path, args.episodes, args.steps, args.seed, args.difficulty, args.jobs
+                ),
+            ),
+        )
+        mine = []
+        for sim, episodes in sims:
+            t0 = time.perf_counter()
+            distance, survived = episodes()
+            mine.append(
+                row(str(path), trained_on, sim, args.steps, distance, survived, time.perf_counter() - t0)
+            )
+        mjx_mean = mine[0]["distance_mean_m"]
+        ratio = mine[2]["distance_mean_m"] / mjx_mean if mjx_mean > 0 else None
+        for r in mine:
+            r["opensim_over_mjx"] = ratio
+            cell = "" if r["sim"] != "opensim" or ratio is None else f"{ratio:.2f}"
+            print(
+                f"| {r['policy']} | {trained_on} | {r['sim']} | {r['episodes']} | {r['distance_mean_m']:.2f} | "
+                f"{r['distance_min_m']:.2f} | {r['falls']} | {r['steps_mean']:.0f} | {r['wall_s']:.0f} | {cell} |",
+                flush=True,
+            )
+        rows += mine
+    if args.json:
+        args.json.write_text(json.dumps(rows, indent=1))
+
+
+if __name__ == "__main__":
+    main()
