@@ -12,7 +12,9 @@ env itself, ``--jobs`` processes). C MuJoCo and OpenSim run the graded courses o
 the same). A fall is an episode that ends before ``--steps``.
 
 One row per policy and simulator: mean and min distance (m), falls, mean control steps, wall
-time, and the OpenSim/MJX ratio of mean distances (what a policy keeps in the grader's simulator).
+time, and on the OpenSim row the ratios of mean distances OpenSim / MJX (what a policy trained in
+MJX keeps in the grader's simulator) and OpenSim / C MuJoCo (the same physics in float64: a
+marginally stable gait can fall at another step in float32 MJX than in either float64 simulator).
 Needs the ``reference`` extra (OpenSim 4.6, Python 3.11).
 """
 
@@ -92,9 +94,10 @@ def main():
         f"MJX on {jax.devices()[0].device_kind}; C MuJoCo and OpenSim 4.6 on the host; {args.steps}-step episodes\n"
     )
     print(
-        "| policy | trained on | sim | episodes | distance mean (m) | min | falls | steps mean | wall (s) | OpenSim / MJX |"
+        "| policy | trained on | sim | episodes | distance mean (m) | min | falls | steps mean | wall (s) "
+        "| OpenSim / MJX | OpenSim / C MuJoCo |"
     )
-    print("|---|---|---|---|---|---|---|---|---|---|")
+    print("|---|---|---|---|---|---|---|---|---|---|---|")
     rows = []
     for path, policy in policies:
         trained_on = run.env_config(policy).physics
@@ -115,14 +118,15 @@ def main():
             mine.append(
                 row(str(path), trained_on, sim, args.steps, distance, survived, time.perf_counter() - t0)
             )
-        mjx_mean = mine[0]["distance_mean_m"]
-        ratio = mine[2]["distance_mean_m"] / mjx_mean if mjx_mean > 0 else None
+        means = [r["distance_mean_m"] for r in mine]
+        ratios = [means[2] / m if m > 0 else None for m in means[:2]]
         for r in mine:
-            r["opensim_over_mjx"] = ratio
-            cell = "" if r["sim"] != "opensim" or ratio is None else f"{ratio:.2f}"
+            r["opensim_over_mjx"], r["opensim_over_c_mujoco"] = ratios
+            cells = ["" if r["sim"] != "opensim" or x is None else f"{x:.2f}" for x in ratios]
             print(
                 f"| {r['policy']} | {trained_on} | {r['sim']} | {r['episodes']} | {r['distance_mean_m']:.2f} | "
-                f"{r['distance_min_m']:.2f} | {r['falls']} | {r['steps_mean']:.0f} | {r['wall_s']:.0f} | {cell} |",
+                f"{r['distance_min_m']:.2f} | {r['falls']} | {r['steps_mean']:.0f} | {r['wall_s']:.0f} | "
+                f"{cells[0]} | {cells[1]} |",
                 flush=True,
             )
         rows += mine
