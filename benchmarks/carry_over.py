@@ -55,10 +55,10 @@ def c_mujoco_episodes(policy, episodes: int, noise: float, steps: int, seed: int
     return tuple(np.array(c) for c in zip(*out))
 
 
-def mjx_episodes(policy, episodes: int, noise: float, steps: int, seed: int):
+def mjx_episodes(policy, episodes: int, noise: float, steps: int, seed: int, difficulty: int | None = 0):
     """(distance m, control steps survived) per episode, MJX (float32; float64 under
-    ``JAX_ENABLE_X64=1``), one batch of ``episodes``."""
-    env, frame_skip = policy_env(policy, difficulty=0, max_episode_steps=steps)
+    ``JAX_ENABLE_X64=1``), one batch of ``episodes`` at ``difficulty`` (None: the policy's)."""
+    env, frame_skip = policy_env(policy, difficulty=difficulty, max_episode_steps=steps)
     run_all = make_episodes(env, host_act(policy), episodes, seed, frame_skip, (steps,), action_noise=noise)
     return tuple(np.asarray(x) for x in jax.device_get(run_all(None)[steps]))
 

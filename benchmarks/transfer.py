@@ -27,18 +27,15 @@ from pathlib import Path
 
 import jax
 import numpy as np
-from eval_policy import host_act, policy_env
+from carry_over import mjx_episodes
 
 from l2r_jax import run
 from l2r_jax.policy import PolicyFileError, load_policy
-from l2r_jax.training.evaluate import make_episodes
 
 
-def mjx_episodes(policy, episodes: int, steps: int, seed: int, difficulty):
-    env, frame_skip = policy_env(policy, difficulty=difficulty, max_episode_steps=steps)
-    run_all = make_episodes(env, host_act(policy), episodes, seed, frame_skip, (steps,))
-    distance, survived = jax.device_get(run_all(None)[steps])
-    return np.asarray(distance, float), np.asarray(survived, int)
+def _arrays(results: list[dict]):
+    """(distance m, control steps) arrays of ``run_episode`` results."""
+    return np.array([r["distance_m"] for r in results]), np.array([r["steps"] for r in results])
 
 
 def cpu_episodes(policy, episodes: int, steps: int, seed: int, difficulty):
@@ -46,17 +43,16 @@ def cpu_episodes(policy, episodes: int, steps: int, seed: int, difficulty):
     envs = [
         run.make_env(policy, difficulty=difficulty, max_episode_steps=steps) for _ in range(min(64, episodes))
     ]
-    out = run.run_episodes(policy, envs, seeds)
-    return np.array([r["distance_m"] for r in out]), np.array([r["steps"] for r in out])
+    return _arrays(run.run_episodes(policy, envs, seeds))
 
 
 def opensim_episodes(path, episodes: int, steps: int, seed: int, difficulty, jobs: int):
     seeds = range(seed, seed + episodes)
-    out = run.opensim_episodes(path, seeds, jobs, difficulty=difficulty, max_episode_steps=steps)
-    return np.array([r["distance_m"] for r in out]), np.array([r["steps"] for r in out])
+    return _arrays(run.opensim_episodes(path, seeds, jobs, difficulty=difficulty, max_episode_steps=steps))
 
 
 def row(name: str, trained_on: str, sim: str, steps: int, distance, survived, wall: float) -> dict:
+    distance = np.asarray(distance, float)  # MJX's are float32
     return {
         "policy": name,
         "trained_on": trained_on,
@@ -102,7 +98,7 @@ def main():
     for path, policy in policies:
         trained_on = run.env_config(policy).physics
         sims = (
-            ("mjx", lambda: mjx_episodes(policy, args.episodes, args.steps, args.seed, args.difficulty)),
+            ("mjx", lambda: mjx_episodes(policy, args.episodes, 0.0, args.steps, args.seed, args.difficulty)),
             ("c_mujoco", lambda: cpu_episodes(policy, args.episodes, args.steps, args.seed, args.difficulty)),
             (
                 "opensim",

@@ -54,11 +54,14 @@ def save(manager, steps: int, tree):
 
 
 def restore(manager, steps: int, init):
-    """The checkpoint at ``steps``, unchecked, in the structure ``init()`` returns (or of the
-    ``jax.eval_shape`` of it, ``init`` itself if not callable)."""
+    """The checkpoint at ``steps``, unchecked, in the structure ``init()`` returns."""
+    return _restore(manager, steps, jax.eval_shape(init))
+
+
+def _restore(manager, steps: int, template):
+    """The checkpoint at ``steps`` in the structure of ``template`` (``jax.eval_shape`` of an init)."""
     import orbax.checkpoint as ocp
 
-    template = jax.eval_shape(init) if callable(init) else init
     return unpack(manager.restore(steps, args=ocp.args.StandardRestore(pack(template))), template)
 
 
@@ -87,7 +90,7 @@ def restore_intact(manager, init, run_dir: Path | None = None) -> tuple[int, dic
         if why is None:
             try:
                 with _quiet_abandoned_reads():
-                    tree = restore(manager, step, template)
+                    tree = _restore(manager, step, template)
             except Exception as e:  # a decode error of a damaged file, a missing one, ...
                 why = f"Orbax cannot restore it: {_first_line(e)}"
             else:

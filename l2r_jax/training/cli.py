@@ -71,9 +71,8 @@ def with_run_settings(overrides: list[str]) -> list[str]:
     ``algo=`` given drops the run's algorithm settings; ``algo.<field>=`` only that field's."""
     pairs = [(key, value) for key, _, value in (o.partition("=") for o in overrides)]
     given = {key.lstrip("+~"): value for key, value in pairs}
-    resume = {key.lstrip("+"): value for key, value in pairs}.get(
-        "resume"
-    )  # ~resume deletes, resumes nothing
+    # ~resume deletes, resumes nothing
+    resume = {key.lstrip("+"): value for key, value in pairs}.get("resume")
     if not resume or not (Path(resume) / "config.json").is_file():
         return list(overrides)  # loop.train names what is missing
     saved = config.saved_config(resume)

@@ -41,9 +41,8 @@ class DistributedSettings:
 
 @dataclasses.dataclass(frozen=True)
 class TrainConfig:
-    algo: Any = dataclasses.field(
-        default_factory=lambda: ddpg.PRESETS["ddpg_report"]
-    )  # an algorithm's config
+    # an algorithm's config
+    algo: Any = dataclasses.field(default_factory=lambda: ddpg.PRESETS["ddpg_report"])
     # the env trained on (train.py's env.* keys); TRAIN_OBS observations unless told otherwise
     env: EnvConfig = dataclasses.field(default_factory=lambda: EnvConfig(obs=TRAIN_OBS))
     num_envs: int = 16

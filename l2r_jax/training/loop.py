@@ -265,9 +265,7 @@ def _train_offpolicy(cfg: TrainConfig, run_dir: Path, stop: StopOnSignal) -> int
         ckpt = init() if mesh else jax.jit(init)()
     run_folder.check_time_left(cfg, float(ckpt["wall_s"]))
     state = ckpt["state"]
-    if (
-        mesh is None
-    ):  # a fresh run's state committed to the device as a restored one is: one executable for both
+    if mesh is None:  # a fresh run's state committed to the device as a restored one is: one executable
         state = jax.device_put(state, jax.devices()[0])
     metric_names = sorted(jax.eval_shape(epoch, state)[1])
     log = RunLog(
