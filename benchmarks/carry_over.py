@@ -34,25 +34,15 @@ from l2r_jax.policy import PolicyFileError, load_policy
 from l2r_jax.training.evaluate import make_episodes
 
 
-class NoisyPolicy:
-    """``policy`` plus N(0, ``noise``^2) on each excitation, drawn from ``rng``; ``run_episode``'s interface."""
-
-    def __init__(self, policy, noise: float, rng: np.random.Generator):
-        self.policy, self.noise, self.rng = policy, noise, rng
-        self.obs_layout = policy.obs_layout
-
-    def __call__(self, obs):
-        return self.policy(obs) + self.noise * self.rng.standard_normal(self.policy.action_size)
-
-
-def c_mujoco_episodes(policy, episodes: int, noise: float, steps: int, seed: int):
-    """(distance m, control steps survived) per episode, C MuJoCo float64."""
-    env = run.make_env(policy, difficulty=0, max_episode_steps=steps)
-    out = []
-    for e in range(episodes):
-        r = run.run_episode(NoisyPolicy(policy, noise, np.random.default_rng([seed, e])), env, seed + e)
-        out.append((r["distance_m"], r["steps"]))
-    return tuple(np.array(c) for c in zip(*out))
+def c_mujoco_episodes(policy, episodes: int, noise: float, steps: int, seed: int, difficulty: int | None = 0):
+    """(distance m, control steps survived) per episode, C MuJoCo float64, on the graded courses of
+    seeds ``seed`` + e at ``difficulty`` (None: the policy's), with ``run.run_episodes``' action noise."""
+    envs = [
+        run.make_env(policy, difficulty=difficulty, max_episode_steps=steps)
+        for _ in range(min(run.BATCH, episodes))
+    ]
+    results = run.run_episodes(policy, envs, range(seed, seed + episodes), action_noise=noise)
+    return np.array([r["distance_m"] for r in results]), np.array([r["steps"] for r in results])
 
 
 def mjx_episodes(policy, episodes: int, noise: float, steps: int, seed: int, difficulty: int | None = 0):

@@ -1,15 +1,18 @@
 """Transfer of exported policies to the challenge's simulator: MJX, C MuJoCo and OpenSim 4.6.
 
-    python benchmarks/transfer.py POLICY.npz [POLICY.npz ...] [--episodes 8] [--steps 1000] [--jobs 2] [--json out.json]
+    python benchmarks/transfer.py POLICY.npz [POLICY.npz ...] [--episodes 8] [--steps 1000] [--noise 0.01] [--jobs 2] [--json out.json]
 
-For each policy, ``--episodes`` deterministic episodes of up to ``--steps`` control steps (10 ms)
+For each policy, ``--episodes`` episodes of up to ``--steps`` control steps (10 ms)
 at the policy's difficulty (``--difficulty`` to change it), in three simulators: MJX on the
 default JAX device (float32, batched; ``l2r_jax.training.evaluate.make_episodes`` with the
 policy in numpy, ``benchmarks/eval_policy.py``), C MuJoCo (``l2r_jax.run.run_episodes``, the
 physics the policy was trained on) and OpenSim 4.6 (``l2r_jax.run.opensim_episodes``, the 2017
 env itself, ``--jobs`` processes). C MuJoCo and OpenSim run the graded courses of seeds
 ``--seed`` + e; MJX the evaluation's courses drawn from ``--seed`` (at difficulty 0 every course is
-the same). A fall is an episode that ends before ``--steps``.
+the same). The policy is deterministic; ``--noise`` adds N(0, sd^2) to its excitations at every
+agent step in all three (MJX: the evaluation's ``action_noise``; C MuJoCo and OpenSim:
+``l2r_jax.run``'s, drawn from each episode's seed), which turns the copies of difficulty 0 into
+samples of how robust the gait is. A fall is an episode that ends before ``--steps``.
 
 One row per policy and simulator: mean and min distance (m), falls, mean control steps, wall
 time, and on the OpenSim row the ratios of mean distances OpenSim / MJX (what a policy trained in
@@ -27,36 +30,30 @@ from pathlib import Path
 
 import jax
 import numpy as np
-from carry_over import mjx_episodes
+from carry_over import c_mujoco_episodes, mjx_episodes
 
 from l2r_jax import run
 from l2r_jax.policy import PolicyFileError, load_policy
 
 
-def _arrays(results: list[dict]):
-    """(distance m, control steps) arrays of ``run_episode`` results."""
+def opensim_episodes(path, episodes: int, noise: float, steps: int, seed: int, difficulty, jobs: int):
+    """(distance m, control steps survived) per episode, OpenSim 4.6, as ``c_mujoco_episodes``."""
+    seeds = range(seed, seed + episodes)
+    results = run.opensim_episodes(
+        path, seeds, jobs, None, noise, difficulty=difficulty, max_episode_steps=steps
+    )
     return np.array([r["distance_m"] for r in results]), np.array([r["steps"] for r in results])
 
 
-def cpu_episodes(policy, episodes: int, steps: int, seed: int, difficulty):
-    seeds = range(seed, seed + episodes)
-    envs = [
-        run.make_env(policy, difficulty=difficulty, max_episode_steps=steps) for _ in range(min(64, episodes))
-    ]
-    return _arrays(run.run_episodes(policy, envs, seeds))
-
-
-def opensim_episodes(path, episodes: int, steps: int, seed: int, difficulty, jobs: int):
-    seeds = range(seed, seed + episodes)
-    return _arrays(run.opensim_episodes(path, seeds, jobs, difficulty=difficulty, max_episode_steps=steps))
-
-
-def row(name: str, trained_on: str, sim: str, steps: int, distance, survived, wall: float) -> dict:
+def row(
+    name: str, trained_on: str, sim: str, noise: float, steps: int, distance, survived, wall: float
+) -> dict:
     distance = np.asarray(distance, float)  # MJX's are float32
     return {
         "policy": name,
         "trained_on": trained_on,
         "sim": sim,
+        "noise": noise,
         "episodes": len(distance),
         "distance_mean_m": float(distance.mean()),
         "distance_min_m": float(distance.min()),
@@ -76,10 +73,19 @@ def main():
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--difficulty", type=int, choices=(0, 1, 2), help="default: each policy's")
     p.add_argument("--jobs", type=int, default=2, help="OpenSim processes (default 2)")
+    p.add_argument(
+        "--noise",
+        type=float,
+        default=0.0,
+        help="sd of Gaussian noise on the excitations in every simulator (default 0); > 0 makes the "
+        "episodes of difficulty 0 samples instead of copies",
+    )
     p.add_argument("--json", type=Path)
     args = p.parse_args()
     if args.episodes < 1 or args.steps < 1 or args.jobs < 1:
         p.error("--episodes, --steps and --jobs must be >= 1")
+    if not 0 <= args.noise <= 1:
+        p.error(f"--noise must be in [0, 1], got {args.noise}")
     policies = []
     for path in args.policies:  # all loaded before any runs, so that a bad file stops it at once
         try:
@@ -87,7 +93,8 @@ def main():
         except (OSError, PolicyFileError) as e:
             p.error(f"{path}: {e}")
     print(
-        f"MJX on {jax.devices()[0].device_kind}; C MuJoCo and OpenSim 4.6 on the host; {args.steps}-step episodes\n"
+        f"MJX on {jax.devices()[0].device_kind}; C MuJoCo and OpenSim 4.6 on the host; {args.steps}-step "
+        f"episodes; excitation noise sd {args.noise:g}\n"
     )
     print(
         "| policy | trained on | sim | episodes | distance mean (m) | min | falls | steps mean | wall (s) "
@@ -97,22 +104,27 @@ def main():
     rows = []
     for path, policy in policies:
         trained_on = run.env_config(policy).physics
+        common = (args.episodes, args.noise, args.steps, args.seed, args.difficulty)
         sims = (
-            ("mjx", lambda: mjx_episodes(policy, args.episodes, 0.0, args.steps, args.seed, args.difficulty)),
-            ("c_mujoco", lambda: cpu_episodes(policy, args.episodes, args.steps, args.seed, args.difficulty)),
-            (
-                "opensim",
-                lambda: opensim_episodes(
-                    path, args.episodes, args.steps, args.seed, args.difficulty, args.jobs
-                ),
-            ),
+            ("mjx", lambda: mjx_episodes(policy, *common)),
+            ("c_mujoco", lambda: c_mujoco_episodes(policy, *common)),
+            ("opensim", lambda: opensim_episodes(path, *common, args.jobs)),
         )
         mine = []
         for sim, episodes in sims:
             t0 = time.perf_counter()
             distance, survived = episodes()
             mine.append(
-                row(str(path), trained_on, sim, args.steps, distance, survived, time.perf_counter() - t0)
+                row(
+                    str(path),
+                    trained_on,
+                    sim,
+                    args.noise,
+                    args.steps,
+                    distance,
+                    survived,
+                    time.perf_counter() - t0,
+                )
             )
         means = [r["distance_mean_m"] for r in mine]
         ratios = [means[2] / m if m > 0 else None for m in means[:2]]

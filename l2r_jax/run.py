@@ -7,7 +7,7 @@ or, with ``--sim opensim``, in OpenSim 4.6 itself (``ReferenceEnv``, the 2017 en
 
 Prints one JSON line per episode (``episode``, ``seed``, ``distance_m``: pelvis x progress,
 ``steps``: control steps of 10 ms, ``score``: sum of rewards, ``fell``, ``difficulty``, ...) and
-a final summary line (means, falls, ``steps_per_s``: control steps per second of the episodes,
+a final summary line (means, falls, ``action_noise``, ``steps_per_s``: control steps per second of the episodes,
 video rendering included). Episode e runs the graded course of seed S + e (``obstacles_2017``).
 Difficulty, obstacles, 2017 quirks, frame skip, episode length and physics default to the settings
 saved in the policy (``meta["env"]``; a policy that records no physics was trained on "mujoco");
@@ -109,13 +109,16 @@ def run_episode(
     frame_skip: int | None = None,
     record: bool = False,
     callback: Callable[[CpuRunEnv], None] | None = None,
+    action_noise: float = 0.0,
 ) -> dict[str, Any]:
     """One episode of ``policy`` on the graded course of ``seed``, until a fall or the step limit.
 
     Each action is repeated ``frame_skip`` control steps (default ``env.config.frame_skip``), stopping
     at the end of the episode, as ``l2r_jax.envs.wrappers.FrameSkip``; transformed57 velocities span
     one control step. ``callback(env)`` runs after the reset and after every control step (e.g. to
-    render frames).
+    render frames). ``action_noise``: sd of N(0, sd^2) noise added to each new action's excitations
+    (the env clips them to [0, 1]), drawn from ``noise_rng(seed)``: an episode's noise depends on
+    its seed alone.
 
     Returns ``seed``, ``distance_m`` (pelvis x progress), ``steps`` (control steps), ``score``
     (sum of rewards), ``fell``, ``truncated`` (step limit), ``nonfinite_sim``, and with ``record``
@@ -123,14 +126,31 @@ def run_episode(
     the reset on, ``actions`` (T, 18) and ``rewards`` (T,) per control step, ``policy_obs``
     (A, obs_size) per agent step.
     """
-    return run_episodes(policy, [env], [seed], frame_skip=frame_skip, record=record, callback=callback)[0]
+    return run_episodes(
+        policy,
+        [env],
+        [seed],
+        frame_skip=frame_skip,
+        record=record,
+        callback=callback,
+        action_noise=action_noise,
+    )[0]
+
+
+NOISE_STREAM = 0x6E6F697365  # keeps the noise's draws apart from anything else seeded by an episode's seed
+
+
+def noise_rng(seed: int) -> np.random.Generator:
+    """The generator of the action noise of the episode on the graded course of ``seed``."""
+    return np.random.default_rng([NOISE_STREAM, seed])
 
 
 class _Episode:
     """One episode in progress on one env of ``run_episodes``."""
 
-    def __init__(self, policy: Policy, env: CpuRunEnv, seed: int, record: bool):
+    def __init__(self, policy: Policy, env: CpuRunEnv, seed: int, record: bool, action_noise: float):
         self.seed, self.record = seed, record
+        self.noise, self.rng = action_noise, noise_rng(seed) if action_noise > 0 else None
         self.raw = env.reset(seed=seed)
         self.prev, self.x0 = self.raw, self.raw[1]
         self.steps, self.score, self.info, self.repeat, self.action = 0, 0.0, {}, 0, None
@@ -148,6 +168,8 @@ class _Episode:
         if self.repeat == 0:
             obs = policy_observation(policy.obs_layout, self.raw, self.prev, env)
             self.action = policy(obs)
+            if self.rng is not None:
+                self.action = self.action + self.noise * self.rng.standard_normal(np.shape(self.action))
             if self.record:
                 self.trace["policy_obs"].append(np.asarray(obs, np.float32))
         self.repeat = (self.repeat + 1) % frame_skip
@@ -196,6 +218,7 @@ def run_episodes(
     frame_skip: int | None = None,
     record: bool = False,
     callback: Callable[[CpuRunEnv], None] | None = None,
+    action_noise: float = 0.0,
 ) -> list[dict[str, Any]]:
     """``run_episode`` for each of ``seeds``, ``len(envs)`` at a time in lockstep (each env takes the
     next seed when its episode ends; the OpenSim-like physics' laws are evaluated for all of them at
@@ -209,7 +232,7 @@ def run_episodes(
         for i, env in enumerate(envs):
             if i not in running and pending:
                 index, seed = pending.pop()
-                running[i] = (index, _Episode(policy, env, seed, record))
+                running[i] = (index, _Episode(policy, env, seed, record, action_noise))
                 if callback is not None:
                     callback(env)
         order = sorted(running)
@@ -234,16 +257,19 @@ def run_episodes(
 _WORKER: dict[str, Any] = {}  # an opensim_episodes worker process's policy and env
 
 
-def _start_worker(policy_path: str, settings: dict) -> None:
+def _start_worker(policy_path: str, action_noise: float, settings: dict) -> None:
     _WORKER["policy"] = policy = load_policy(policy_path)
     _WORKER["env"] = make_env(policy, "opensim", **settings)
+    _WORKER["action_noise"] = action_noise
 
 
 def _worker_episode(seed: int) -> dict[str, Any]:
-    return run_episode(_WORKER["policy"], _WORKER["env"], seed)
+    return run_episode(_WORKER["policy"], _WORKER["env"], seed, action_noise=_WORKER["action_noise"])
 
 
-def opensim_episodes(policy_path: str, seeds, jobs: int, env=None, **settings) -> list[dict[str, Any]]:
+def opensim_episodes(
+    policy_path: str, seeds, jobs: int, env=None, action_noise: float = 0.0, **settings
+) -> list[dict[str, Any]]:
     """``run_episode`` in OpenSim (``ReferenceEnv``) for each of ``seeds``, in ``jobs`` processes at
     once (each loads the policy file and builds its env of ``settings``); results in ``seeds``'
     order. With ``jobs=1`` they run here, in ``env`` if given."""
@@ -251,7 +277,7 @@ def opensim_episodes(policy_path: str, seeds, jobs: int, env=None, **settings) -
     if jobs == 1 or len(seeds) < 2:
         policy = load_policy(policy_path)
         env = env if env is not None else make_env(policy, "opensim", **settings)
-        return [run_episode(policy, env, s) for s in seeds]
+        return [run_episode(policy, env, s, action_noise=action_noise) for s in seeds]
     import multiprocessing
     from concurrent.futures import ProcessPoolExecutor
 
@@ -259,7 +285,7 @@ def opensim_episodes(policy_path: str, seeds, jobs: int, env=None, **settings) -
         min(jobs, len(seeds)),
         mp_context=multiprocessing.get_context("spawn"),  # no OpenSim state shared with this process
         initializer=_start_worker,
-        initargs=(str(policy_path), settings),
+        initargs=(str(policy_path), action_noise, settings),
     ) as pool:
         return list(pool.map(_worker_episode, seeds))
 
@@ -322,6 +348,12 @@ def _parser() -> argparse.ArgumentParser:
         default=1,
         help="with --sim opensim: episodes run in this many processes at once (default 1)",
     )
+    p.add_argument(
+        "--action-noise",
+        type=float,
+        default=0.0,
+        help="sd of Gaussian noise on each action's excitations, drawn from the episode's seed (default 0: none)",
+    )
     p.add_argument("--video", help="render the first episode to this .mp4 or .gif")
     p.add_argument("--plot", help="plot the first episode's joint angles and muscle activations to this .png")
     p.add_argument(
@@ -357,6 +389,8 @@ def main(argv=None) -> int:
         p.error("--batch must be >= 1")
     if args.jobs < 1:
         p.error("--jobs must be >= 1")
+    if not 0 <= args.action_noise <= 1:  # excitations are in [0, 1]; also refuses nan
+        p.error(f"--action-noise must be in [0, 1], got {args.action_noise}")
     if args.sim == "opensim" and args.physics is not None:
         p.error("--physics chooses l2r_jax's physics (--sim mujoco); --sim opensim is OpenSim's own")
     if args.sim == "mujoco" and args.jobs != 1:
@@ -431,7 +465,14 @@ def main(argv=None) -> int:
         first = 0
         if video is not None or args.plot is not None:  # the first episode alone, recorded or rendered
             t0 = time.perf_counter()
-            out = run_episode(policy, env, args.seed, record=args.plot is not None, callback=callback)
+            out = run_episode(
+                policy,
+                env,
+                args.seed,
+                record=args.plot is not None,
+                callback=callback,
+                action_noise=args.action_noise,
+            )
             wall += time.perf_counter() - t0
             if video is not None:
                 video.close()
@@ -444,11 +485,11 @@ def main(argv=None) -> int:
         seeds = [args.seed + e for e in range(first, args.episodes)]
         t0 = time.perf_counter()
         if args.sim == "opensim":
-            outs = opensim_episodes(args.policy, seeds, args.jobs, env, **settings)
+            outs = opensim_episodes(args.policy, seeds, args.jobs, env, args.action_noise, **settings)
         else:
             side_by_side = min(args.batch, len(seeds))
             envs = [env] + [make_env(policy, **settings) for _ in range(side_by_side - 1)]
-            outs = run_episodes(policy, envs, seeds) if seeds else []
+            outs = run_episodes(policy, envs, seeds, action_noise=args.action_noise) if seeds else []
         wall += time.perf_counter() - t0
         for e, out in enumerate(outs, start=first):
             report(e, out)
@@ -469,6 +510,7 @@ def main(argv=None) -> int:
         "sim": args.sim,
         "physics": env.config.physics if args.sim == "mujoco" else None,
         "physics_trained_on": trained_on,
+        "action_noise": args.action_noise,
         "mean_distance_m": float(dist.mean()),
         "std_distance_m": float(dist.std()),
         "mean_steps": total_steps / len(results),

@@ -15,7 +15,7 @@ from l2r_jax.envs.obstacles import obstacles_2017
 from l2r_jax.envs.task import OBS_LAYOUTS
 from l2r_jax.envs.transform import transformed_observation
 from l2r_jax.policy import load_policy, save_policy
-from l2r_jax.run import main, make_env, policy_observation, run_episode, run_episodes
+from l2r_jax.run import main, make_env, noise_rng, policy_observation, run_episode, run_episodes
 
 ROOT = Path(__file__).resolve().parent.parent
 # subprocess.run forks and execs at once: safe, though JAX (once initialized) warns of any fork.
@@ -132,6 +132,39 @@ def test_episodes_side_by_side_give_the_results_of_one_at_a_time(policy_files):
     envs = [make_env(policy, max_episode_steps=40) for _ in range(2)]
     assert run_episodes(policy, envs, seeds) == alone
     assert len({r["distance_m"] for r in alone}) == len(seeds)  # five different courses
+
+
+def test_action_noise_is_drawn_from_each_episodes_seed(policy_files):
+    """``--action-noise``: each new action gets N(0, sd^2) on its excitations from ``noise_rng(seed)``,
+    so an episode's noise depends on its seed alone: the same alone or side by side, different per
+    seed, and recorded as the actions applied."""
+    policy = load_policy(policy_files["transformed57"])
+    seeds = [3, 4, 5]
+    noisy = [
+        run_episode(policy, make_env(policy, max_episode_steps=40), s, record=True, action_noise=0.05)
+        for s in seeds
+    ]
+    envs = [make_env(policy, max_episode_steps=40) for _ in range(2)]
+    side_by_side = run_episodes(policy, envs, seeds, record=True, action_noise=0.05)
+    for a, b in zip(noisy, side_by_side):
+        np.testing.assert_array_equal(a["trajectory"]["actions"], b["trajectory"]["actions"])
+    quiet = run_episode(policy, make_env(policy, max_episode_steps=40), 3, record=True)
+    applied, clean = noisy[0]["trajectory"], quiet["trajectory"]
+    # the first action acts on the same reset observation: it differs by the first noise draw
+    first_noise = noise_rng(3).standard_normal(18) * 0.05
+    np.testing.assert_allclose(applied["actions"][0] - clean["actions"][0], first_noise, atol=1e-6)
+    assert noisy[0]["distance_m"] != quiet["distance_m"]
+
+
+def test_cli_action_noise_goes_into_the_summary_and_is_checked(policy_files, capsys):
+    path = str(policy_files["raw41"])
+    assert main([path, "--max-episode-steps", "5", "--action-noise", "0.01"]) == 0
+    assert _lines(capsys.readouterr().out)[-1]["action_noise"] == 0.01
+    for bad in ("-0.1", "2", "nan"):
+        with pytest.raises(SystemExit) as stop:
+            main([path, "--action-noise", bad])
+        assert stop.value.code == 2
+        assert "--action-noise must be in [0, 1]" in capsys.readouterr().err
 
 
 def test_cli_runs_a_policy_on_its_own_physics_and_warns_on_another(tmp_path, policy_files, capsys):

@@ -59,8 +59,20 @@ class DDPGConfig(OffPolicyConfig):
 
 PRESETS = {
     "ddpg_report": DDPGConfig(),
+    # and what won on the mujoco physics at 256 envs (twin critics, the alive bonus, the OU spread,
+    # one update per 32 transitions), which learns on the opensim physics too (docs/training.md)
     "ddpg": DDPGConfig(
-        actor_hidden=(256, 256), critic_hidden=(256, 256), actor_lr=3e-4, critic_lr=3e-4, **THOUSANDS_OF_ENVS
+        actor_hidden=(256, 256),
+        critic_hidden=(256, 256),
+        actor_lr=3e-4,
+        critic_lr=3e-4,
+        **{
+            **THOUSANDS_OF_ENVS,
+            "updates_per_step": 32,
+            "twin_critics": True,
+            "alive_bonus": 0.02,
+            "ou_sigma_spread": True,
+        },
     ),
 }
 
