@@ -41,7 +41,11 @@ def c_mujoco_episodes(policy, episodes: int, noise: float, steps: int, seed: int
         run.make_env(policy, difficulty=difficulty, max_episode_steps=steps)
         for _ in range(min(run.BATCH, episodes))
     ]
-    results = run.run_episodes(policy, envs, range(seed, seed + episodes), action_noise=noise)
+    return episode_arrays(run.run_episodes(policy, envs, range(seed, seed + episodes), action_noise=noise))
+
+
+def episode_arrays(results: list[dict]) -> tuple[np.ndarray, np.ndarray]:
+    """(distance m, control steps survived) arrays of ``l2r_jax.run`` episode results."""
     return np.array([r["distance_m"] for r in results]), np.array([r["steps"] for r in results])
 
 
@@ -53,22 +57,32 @@ def mjx_episodes(policy, episodes: int, noise: float, steps: int, seed: int, dif
     return tuple(np.asarray(x) for x in jax.device_get(run_all(None)[steps]))
 
 
+def episode_stats(limit: int, distance, steps) -> dict:
+    """What this file's and ``transfer.py``'s rows share, of episodes of at most ``limit`` control
+    steps (a fall ends one sooner): count, mean and min distance (m), falls, each episode's
+    distance and steps."""
+    distance = np.asarray(distance, float)  # MJX's are float32
+    return {
+        "episodes": len(distance),
+        "distance_mean_m": float(distance.mean()),
+        "distance_min_m": float(distance.min()),
+        "falls": int((steps < limit).sum()),
+        "distance_m": distance.round(3).tolist(),
+        "steps": steps.tolist(),
+    }
+
+
 def row(name: str, noise: float, sim: str, limit: int, distance, steps, wall: float) -> dict:
-    """The table's and JSON's row of episodes of at most ``limit`` control steps; a fall ends one sooner."""
+    """The table's and JSON's row: ``episode_stats`` and the distances' sd and max, median steps."""
     return {
         "policy": name,
         "noise": noise,
         "sim": sim,
-        "episodes": len(distance),
-        "distance_mean_m": float(distance.mean()),
+        **episode_stats(limit, distance, steps),
         "distance_sd_m": float(distance.std()),
-        "distance_min_m": float(distance.min()),
         "distance_max_m": float(distance.max()),
-        "falls": int((steps < limit).sum()),
         "steps_median": float(np.median(steps)),
         "wall_s": wall,
-        "distance_m": distance.round(3).tolist(),
-        "steps": steps.tolist(),
     }
 
 

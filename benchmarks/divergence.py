@@ -43,17 +43,16 @@ def episode(policy, env, seed: int) -> dict:
     return run.run_episode(policy, env, seed, record=True)
 
 
-def replay(env, seed: int, actions: np.ndarray) -> dict:
-    """``actions`` (T, 18) applied one per control step from the reset of ``seed``, until the
-    episode ends: raw observations (T' + 1, 41) and the distance (m)."""
+def replay(env, seed: int, actions: np.ndarray) -> np.ndarray:
+    """Raw observations (T' + 1, 41) of ``actions`` (T, 18) applied one per control step from the
+    reset of ``seed``, until the episode ends."""
     obs = [env.reset(seed=seed)]
     for action in actions:
         new, _, done, _ = env.step(action)
         obs.append(new)
         if done:
             break
-    obs = np.array(obs)
-    return {"raw_obs": obs, "distance_m": float(obs[-1, 1] - obs[0, 1]), "steps": len(obs) - 1}
+    return np.array(obs)
 
 
 def first_sustained(over: np.ndarray, run: int) -> int | None:
@@ -107,7 +106,7 @@ def measure(
     mujoco_env = run.make_env(policy, **settings)
     runs = {
         "closed loop": episode(policy, mujoco_env, seed)["trajectory"]["raw_obs"],
-        "open loop": replay(mujoco_env, seed, opensim["trajectory"]["actions"])["raw_obs"],
+        "open loop": replay(mujoco_env, seed, opensim["trajectory"]["actions"]),
     }
     if accuracy_check:
         from l2r_jax.opensim.reference import ReferenceEnv

@@ -29,8 +29,7 @@ import time
 from pathlib import Path
 
 import jax
-import numpy as np
-from carry_over import c_mujoco_episodes, mjx_episodes
+from carry_over import c_mujoco_episodes, episode_arrays, episode_stats, mjx_episodes
 
 from l2r_jax import run
 from l2r_jax.policy import PolicyFileError, load_policy
@@ -39,29 +38,23 @@ from l2r_jax.policy import PolicyFileError, load_policy
 def opensim_episodes(path, episodes: int, noise: float, steps: int, seed: int, difficulty, jobs: int):
     """(distance m, control steps survived) per episode, OpenSim 4.6, as ``c_mujoco_episodes``."""
     seeds = range(seed, seed + episodes)
-    results = run.opensim_episodes(
-        path, seeds, jobs, None, noise, difficulty=difficulty, max_episode_steps=steps
+    return episode_arrays(
+        run.opensim_episodes(path, seeds, jobs, None, noise, difficulty=difficulty, max_episode_steps=steps)
     )
-    return np.array([r["distance_m"] for r in results]), np.array([r["steps"] for r in results])
 
 
 def row(
     name: str, trained_on: str, sim: str, noise: float, steps: int, distance, survived, wall: float
 ) -> dict:
-    distance = np.asarray(distance, float)  # MJX's are float32
+    """The table's and JSON's row: ``episode_stats`` and the mean of the steps survived."""
     return {
         "policy": name,
         "trained_on": trained_on,
         "sim": sim,
         "noise": noise,
-        "episodes": len(distance),
-        "distance_mean_m": float(distance.mean()),
-        "distance_min_m": float(distance.min()),
-        "falls": int((survived < steps).sum()),
+        **episode_stats(steps, distance, survived),
         "steps_mean": float(survived.mean()),
         "wall_s": round(wall, 1),
-        "distance_m": distance.round(3).tolist(),
-        "steps": survived.tolist(),
     }
 
 
