@@ -11,6 +11,18 @@ import numpy as np
 import l2r_jax
 
 
+def device_header() -> tuple[str, str]:
+    """(the default device's name, a line naming it with the backend, jax, mujoco and the host CPU)."""
+    import mujoco
+
+    from l2r_jax.training.system import cpu_model
+
+    device = jax.devices()[0]
+    name = getattr(device, "device_kind", str(device))
+    versions = f"jax {jax.__version__}, mujoco {mujoco.__version__}"
+    return name, f"device: {name} ({jax.default_backend()}), {versions}, {cpu_model()}"
+
+
 def mjx_rate(env: l2r_jax.RunEnv, num_envs: int, steps: int, repeats: int = 3):
     """(control steps/s, compile s, fraction of envs non-finite) of a jitted scan of ``steps`` batched steps."""
 

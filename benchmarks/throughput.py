@@ -18,14 +18,12 @@ from __future__ import annotations
 import argparse
 import json
 
-import jax
 import mujoco
 from mujoco import mjx
-from speed import c_mujoco_rate, mjx_rate, nonfinite_count, opensim_rate
+from speed import c_mujoco_rate, device_header, mjx_rate, nonfinite_count, opensim_rate
 
 import l2r_jax
 from l2r_jax.envs.task import PHYSICS
-from l2r_jax.training.system import cpu_model
 
 LEVERS = [  # (label, RunEnv settings, physics options changed for profiling only)
     ("4 solver iterations (default 8)", dict(solver_iterations=4), {}),
@@ -84,13 +82,8 @@ def main():
     )
     p.add_argument("--json", help="write the rows here")
     args = p.parse_args()
-    device = jax.devices()[0]
-    name = getattr(device, "device_kind", str(device))
-    print(
-        f"device: {name} ({jax.default_backend()}), jax {jax.__version__}, "
-        f"mujoco {mujoco.__version__}, {cpu_model()}",
-        flush=True,
-    )
+    name, header = device_header()
+    print(header, flush=True)
     rows = []
 
     def save():  # after every row, so a run cut short keeps what it measured

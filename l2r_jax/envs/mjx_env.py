@@ -189,7 +189,7 @@ class RunEnv(Env):
 
     # -- dynamics ------------------------------------------------------------------------
 
-    def _simulate(self, data: mjx.Data, excitation: jax.Array, course: Course) -> mjx.Data:
+    def simulate(self, data: mjx.Data, excitation: jax.Array, course: Course) -> mjx.Data:
         """One control step: ``n_substeps`` physics steps, then kinematics for the observation."""
         if self.physics is None:
             m = self._model_for(course)
@@ -218,36 +218,70 @@ class RunEnv(Env):
         return substep
 
     def _opensim_substep(self, m: mjx.Model, excitation: jax.Array, course: Course):
-        """One physics step of ``l2r_jax.physics.step`` on MJX's stages."""
+        """One physics step of ``l2r_jax.physics.step`` on MJX's stages: ``opensim_stages`` in order."""
+        stages = self.opensim_stages(m, excitation, course)
+
+        def substep(d):
+            carry = {"data": d}
+            for _, stage in stages:
+                carry = stage(carry)
+            return carry["data"]
+
+        return substep
+
+    def opensim_stages(self, m: mjx.Model, excitation: jax.Array, course: Course) -> list:
+        """The physics step of the ``opensim`` physics as ``[(name, stage)]`` in order, each stage a
+        function of a dict holding ``data`` (mjx.Data) and what earlier stages computed:
+        ``kinematics`` (MuJoCo's position and velocity stages), ``muscles`` (the muscle states and
+        their generalized forces), ``contacts`` (the foot spheres' Jacobians and Hunt-Crossley
+        forces, with damping and stiffness), ``dynamics`` (applied forces, MuJoCo's acceleration and
+        the knee's equality constraints), ``integration`` (the linearly implicit Euler step).
+        One definition for the env's substep and the stage profile (``benchmarks/stages.py``)."""
         phys = self.physics
         strength = self._strength_scale(course)
         obstacles, radius = course.obstacles[:, :2], self._obstacle_radius(course)
 
-        def substep(d):
-            d = mjx.fwd_position(m, d)
-            d = mjx.fwd_velocity(m, d)
-            q, qd = d.qpos[phys.leg_qpos], d.qvel[phys.leg_dofs]
+        def kinematics(c):
+            d = mjx.fwd_velocity(m, mjx.fwd_position(m, c["data"]))
+            return {**c, "data": d, "q": d.qpos[phys.leg_qpos], "qd": d.qvel[phys.leg_dofs]}
+
+        def muscles(c):
             userdata, leg_force = opensim_physics.muscle_step(
-                jnp, phys, excitation, d.userdata, q, qd, strength
+                jnp, phys, excitation, c["data"].userdata, c["q"], c["qd"], strength
             )
+            return {**c, "userdata": userdata, "leg_force": leg_force}
+
+        def contacts(c):
+            d = c["data"]
             centres = d.geom_xpos[phys.sphere_geoms]
             jac = opensim_physics.sphere_jacobians(jnp, phys, d.cdof, d.subtree_com[phys.root_body], centres)
             force, damping, stiffness = opensim_physics.contact_forces(
                 jnp, phys, centres, jac, d.qvel, obstacles, radius
             )
-            force = force.at[phys.leg_dofs].add(
-                leg_force + mdl.ligament_torques(jnp, q, qd, self._lig_params)
-            )
-            d = d.replace(qfrc_applied=force, userdata=userdata)
-            d = mjx.fwd_actuation(m, d)
-            d = mjx.fwd_acceleration(m, d)
-            d = mjx.solve(m, d)
-            qpos, qvel = opensim_physics.integrate(
-                jnp, phys.timestep, mjx.full_m(m, d), damping, stiffness, d.qacc, d.qpos, d.qvel
-            )
-            return d.replace(qpos=qpos, qvel=qvel, time=d.time + phys.timestep, qacc_warmstart=d.qacc)
+            return {**c, "contact_force": force, "damping": damping, "stiffness": stiffness}
 
-        return substep
+        def dynamics(c):
+            ligaments = mdl.ligament_torques(jnp, c["q"], c["qd"], self._lig_params)
+            force = c["contact_force"].at[phys.leg_dofs].add(c["leg_force"] + ligaments)
+            d = c["data"].replace(qfrc_applied=force, userdata=c["userdata"])
+            d = mjx.solve(m, mjx.fwd_acceleration(m, mjx.fwd_actuation(m, d)))
+            return {**c, "data": d}
+
+        def integration(c):
+            d = c["data"]
+            qpos, qvel = opensim_physics.integrate(
+                jnp, phys.timestep, mjx.full_m(m, d), c["damping"], c["stiffness"], d.qacc, d.qpos, d.qvel
+            )
+            d = d.replace(qpos=qpos, qvel=qvel, time=d.time + phys.timestep, qacc_warmstart=d.qacc)
+            return {**c, "data": d}
+
+        return [
+            ("kinematics", kinematics),
+            ("muscles", muscles),
+            ("contacts", contacts),
+            ("dynamics", dynamics),
+            ("integration", integration),
+        ]
 
     def _observe(self, data: mjx.Data, course: Course) -> jax.Array:
         lay = self.layout
@@ -296,7 +330,7 @@ class RunEnv(Env):
         course = info["course"]
         bad = ~jnp.isfinite(action)
         action = jnp.clip(jnp.where(bad, 0.0, action), 0.0, 1.0)
-        data = self._simulate(state.pipeline_state, action, course)
+        data = self.simulate(state.pipeline_state, action, course)
 
         finite = (
             jnp.all(jnp.isfinite(data.qpos))
