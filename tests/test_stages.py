@@ -57,3 +57,10 @@ def test_memory_is_xla_accounting_of_the_control_step_per_env(env, states):
     )
     twice = memory_per_env(env, *batch(env, 8))
     assert twice["argument_bytes"] == 2 * memory["argument_bytes"]  # every argument is per env
+
+
+def test_stages_are_the_opensim_physics_only(states):
+    state, action = states
+    env = l2r_jax.RunEnv(physics="mujoco")
+    with pytest.raises(ValueError, match="this env's physics is 'mujoco', not 'opensim'"):
+        env.opensim_stages(env.mjx_model, action[0], jax.tree.map(lambda x: x[0], state.info["course"]))

@@ -237,6 +237,8 @@ class RunEnv(Env):
         forces, with damping and stiffness), ``dynamics`` (applied forces, MuJoCo's acceleration and
         the knee's equality constraints), ``integration`` (the linearly implicit Euler step).
         One definition for the env's substep and the stage profile (``benchmarks/stages.py``)."""
+        if self.physics is None:
+            raise ValueError(f"opensim_stages: this env's physics is {self.config.physics!r}, not 'opensim'")
         phys = self.physics
         strength = self._strength_scale(course)
         obstacles, radius = course.obstacles[:, :2], self._obstacle_radius(course)
