@@ -45,34 +45,37 @@ def timed(fn, *args, repeats: int) -> float:
     return best
 
 
-def batch(env: l2r_jax.RunEnv, num_envs: int, seed: int = 0):
-    """(states, actions): ``num_envs`` envs ``WARM_STEPS`` random-excitation control steps after a
-    reset, and random excitations for the timed step."""
+def batched_step(env: l2r_jax.RunEnv):
+    """``jax.jit(jax.vmap(env.step))``: one for the warm-up, the timing and the memory accounting,
+    which then share its compiled programs (a new jit of the same function compiles again)."""
+    return jax.jit(jax.vmap(env.step))
+
+
+def batch(env: l2r_jax.RunEnv, step, num_envs: int, seed: int = 0):
+    """(states, actions): ``num_envs`` envs ``WARM_STEPS`` random-excitation control steps (``step``,
+    ``batched_step``'s) after a reset, and random excitations for the timed step."""
     key = jax.random.PRNGKey(seed)
     state = jax.jit(jax.vmap(env.reset))(jax.random.split(key, num_envs))
-    step = jax.jit(jax.vmap(env.step))
     for i in range(WARM_STEPS):
         state = step(state, jax.random.uniform(jax.random.fold_in(key, i), (num_envs, env.action_size)))
     return state, jax.random.uniform(jax.random.fold_in(key, WARM_STEPS), (num_envs, env.action_size))
 
 
-def stage_rows(env: l2r_jax.RunEnv, state, action, repeats: int) -> list[dict]:
+def stage_rows(env: l2r_jax.RunEnv, step, state, action, repeats: int) -> list[dict]:
     """Rows (stage, s per call) of each stage alone, from the states the stages before it leave;
     the physics step alone; the control step's physics (``RunEnv.simulate``), its rest, and the
-    control step."""
+    control step (``step``, ``batched_step``'s)."""
     course = state.info["course"]
 
-    def stage_fn(k: int | None):
+    def stage_fn(k: int):
         def one(carry, a, c):
-            stages = env.opensim_stages(env.mjx_model, a, c)
-            if k is None:  # the whole physics step
-                for _, stage in stages:
-                    carry = stage(carry)
-                return carry["data"]
-            out = stages[k][1](carry)
+            out = env.opensim_stages(env.mjx_model, a, c)[k][1](carry)
             return {key: v for key, v in out.items() if key not in carry or v is not carry[key]}  # its writes
 
         return jax.jit(jax.vmap(one))
+
+    def physics_step(data, a, c):
+        return env.opensim_substep(env.mjx_model, a, c)(data)
 
     first = jax.tree.map(lambda x: x[0], course)
     names = [name for name, _ in env.opensim_stages(env.mjx_model, action[0], first)]
@@ -84,12 +87,14 @@ def stage_rows(env: l2r_jax.RunEnv, state, action, repeats: int) -> list[dict]:
     rows.append(
         {
             "stage": "physics step alone (the stages together)",
-            "s": timed(stage_fn(None), {"data": state.pipeline_state}, action, course, repeats=repeats),
+            "s": timed(
+                jax.jit(jax.vmap(physics_step)), state.pipeline_state, action, course, repeats=repeats
+            ),
         }
     )
     simulate = jax.jit(jax.vmap(env.simulate))
     physics = timed(simulate, state.pipeline_state, action, course, repeats=repeats)
-    control = timed(jax.jit(jax.vmap(env.step)), state, action, repeats=repeats)
+    control = timed(step, state, action, repeats=repeats)
     rows.append(
         {"stage": f"{env.n_substeps} physics steps and the kinematics after (RunEnv.simulate)", "s": physics}
     )
@@ -98,10 +103,11 @@ def stage_rows(env: l2r_jax.RunEnv, state, action, repeats: int) -> list[dict]:
     return rows
 
 
-def memory_per_env(env: l2r_jax.RunEnv, state, action) -> dict:
-    """XLA's memory accounting of the compiled batched control step, in bytes, total and per env."""
+def memory_per_env(step, state, action) -> dict:
+    """XLA's memory accounting of the compiled batched control step (``step``, ``batched_step``'s),
+    in bytes, total and per env."""
     num_envs = action.shape[0]
-    mem = jax.jit(jax.vmap(env.step)).lower(state, action).compile().memory_analysis()
+    mem = step.lower(state, action).compile().memory_analysis()
     total = (
         mem.argument_size_in_bytes
         + mem.output_size_in_bytes
@@ -119,15 +125,15 @@ def memory_per_env(env: l2r_jax.RunEnv, state, action) -> dict:
     }
 
 
-def largest_num_envs(env: l2r_jax.RunEnv, start: int) -> dict:
+def largest_num_envs(env: l2r_jax.RunEnv, step, start: int) -> dict:
     """Double num_envs from ``start`` until a batched control step fails for lack of device memory;
     the largest that ran and the device's memory limit."""
     limit = (jax.devices()[0].memory_stats() or {}).get("bytes_limit")
     n, largest = start, None
     while True:
         try:
-            state, action = batch(env, n)
-            jax.block_until_ready(jax.jit(jax.vmap(env.step))(state, action))
+            state, action = batch(env, step, n)
+            jax.block_until_ready(step(state, action))
         except Exception as e:  # XLA reports running out of memory as RESOURCE_EXHAUSTED
             if "RESOURCE_EXHAUSTED" not in str(e) and "out of memory" not in str(e).lower():
                 raise
@@ -152,29 +158,35 @@ def main():
     name, header = device_header()
     print(f"{header}; difficulty {args.difficulty}, max_obstacles {args.max_obstacles}", flush=True)
     env = l2r_jax.RunEnv(difficulty=args.difficulty, max_obstacles=args.max_obstacles)
-    state, action = batch(env, args.num_envs)
-    rows = stage_rows(env, state, action, args.repeats)
+    step = batched_step(env)
+    state, action = batch(env, step, args.num_envs)
+    rows = stage_rows(env, step, state, action, args.repeats)
     control = rows[-1]["s"]
     print(f"\n| stage ({args.num_envs:,} envs) | ms per call | of the control step |")
     print("|---|---:|---:|")
     for r in rows:
         print(f"| {r['stage']} | {1e3 * r['s']:.3f} | {r['s'] / control:.1%} |")
     print(f"\ncontrol steps/s: {args.num_envs / control:,.0f}")
-    memory = memory_per_env(env, state, action)
+    memory = memory_per_env(step, state, action)
     print(
         f"memory of the compiled control step: {memory['total_bytes'] / 2**20:,.1f} MiB "
         f"({memory['bytes_per_env'] / 1024:,.1f} KiB per env: arguments {memory['argument_bytes']:,} B, "
         f"outputs {memory['output_bytes']:,} B, temporaries {memory['temp_bytes']:,} B)",
         flush=True,
     )
-    out = {"device": name, "num_envs": args.num_envs, "difficulty": args.difficulty, "stages": rows}
-    out["memory"] = memory
+    out = {
+        "device": name,
+        "num_envs": args.num_envs,
+        "difficulty": args.difficulty,
+        "stages": rows,
+        "memory": memory,
+    }
     if args.largest:
         if jax.default_backend() != "gpu":
             print("--largest: only on a GPU (a CPU host's memory is not the card's); skipped")
         else:
             del state, action
-            out["largest"] = largest_num_envs(env, args.num_envs)
+            out["largest"] = largest_num_envs(env, step, args.num_envs)
             print(f"largest num_envs that ran: {out['largest']}", flush=True)
     if args.json:
         with open(args.json, "w") as f:

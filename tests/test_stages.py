@@ -3,7 +3,12 @@
 import jax
 import numpy as np
 import pytest
-from stages import batch, memory_per_env, stage_rows  # benchmarks/stages.py (on pytest's pythonpath)
+from stages import (
+    batch,
+    batched_step,
+    memory_per_env,
+    stage_rows,
+)  # benchmarks/stages.py (on pytest's pythonpath)
 
 import l2r_jax
 
@@ -16,8 +21,13 @@ def env():
 
 
 @pytest.fixture(scope="module")
-def states(env):
-    return batch(env, 4)
+def step(env):
+    return batched_step(env)
+
+
+@pytest.fixture(scope="module")
+def states(env, step):
+    return batch(env, step, 4)
 
 
 def test_the_physics_step_is_its_stages_in_order(env, states):
@@ -29,16 +39,16 @@ def test_the_physics_step_is_its_stages_in_order(env, states):
     carry = {"data": one.pipeline_state}
     for _, stage in stages:
         carry = stage(carry)
-    substep = env._opensim_substep(env.mjx_model, action[0], one.info["course"])
+    substep = env.opensim_substep(env.mjx_model, action[0], one.info["course"])
     expected = substep(one.pipeline_state)
     for field in ("qpos", "qvel", "userdata", "qfrc_applied"):
         np.testing.assert_array_equal(getattr(carry["data"], field), getattr(expected, field))
     assert not np.array_equal(expected.qpos, one.pipeline_state.qpos)  # it moved
 
 
-def test_the_profile_times_every_stage_and_splits_the_control_step(env, states):
+def test_the_profile_times_every_stage_and_splits_the_control_step(env, step, states):
     state, action = states
-    rows = stage_rows(env, state, action, repeats=1)
+    rows = stage_rows(env, step, state, action, repeats=1)
     by_name = {r["stage"]: r["s"] for r in rows}
     assert [r["stage"] for r in rows[: len(STAGES)]] == STAGES
     assert all(r["s"] > 0 for r in rows[: len(STAGES)])
@@ -47,15 +57,15 @@ def test_the_profile_times_every_stage_and_splits_the_control_step(env, states):
     assert physics + rest == pytest.approx(by_name["control step (RunEnv.step)"])
 
 
-def test_memory_is_xla_accounting_of_the_control_step_per_env(env, states):
+def test_memory_is_xla_accounting_of_the_control_step_per_env(env, step, states):
     state, action = states
-    memory = memory_per_env(env, state, action)
+    memory = memory_per_env(step, state, action)
     assert memory["num_envs"] == 4 and memory["argument_bytes"] > 0
     assert memory["bytes_per_env"] == pytest.approx(memory["total_bytes"] / 4)
     assert memory["total_bytes"] == (
         memory["argument_bytes"] + memory["output_bytes"] - memory["alias_bytes"] + memory["temp_bytes"]
     )
-    twice = memory_per_env(env, *batch(env, 8))
+    twice = memory_per_env(step, *batch(env, step, 8))
     assert twice["argument_bytes"] == 2 * memory["argument_bytes"]  # every argument is per env
 
 

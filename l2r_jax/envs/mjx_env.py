@@ -196,7 +196,7 @@ class RunEnv(Env):
             substep, data = self._mujoco_substep(m), data.replace(ctrl=excitation)
         else:
             m = self.mjx_model
-            substep = self._opensim_substep(m, excitation, course)
+            substep = self.opensim_substep(m, excitation, course)
         # mjx's stages return some integer fields in the default int dtype (int64 under x64).
         cast = lambda new, old: jax.tree.map(lambda a, b: a.astype(b.dtype), new, old)
         data, _ = jax.lax.scan(lambda d, _: (cast(substep(d), d), None), data, None, length=self.n_substeps)
@@ -217,7 +217,7 @@ class RunEnv(Env):
 
         return substep
 
-    def _opensim_substep(self, m: mjx.Model, excitation: jax.Array, course: Course):
+    def opensim_substep(self, m: mjx.Model, excitation: jax.Array, course: Course):
         """One physics step of ``l2r_jax.physics.step`` on MJX's stages: ``opensim_stages`` in order."""
         stages = self.opensim_stages(m, excitation, course)
 
