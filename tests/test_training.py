@@ -574,6 +574,12 @@ def test_evaluation_noise_is_a_setting_of_the_run_that_a_resume_keeps(tiny_run):
         loop.train(tiny_config(None, resume=str(tiny_run), eval_action_noise=0.01))
 
 
+def test_randomized_strengths_are_a_setting_of_the_run_that_a_resume_keeps(tiny_run):
+    assert config.saved_config(tiny_run)["muscle_strength_sd"] == 0.0
+    with pytest.raises(run_folder.RunDirError, match=r"muscle_strength_sd: 0.0 in the run, 0.1 given"):
+        loop.train(tiny_config(None, resume=str(tiny_run), muscle_strength_sd=0.1))
+
+
 @pytest.mark.parametrize(
     "preset, setting, value, message",
     [
@@ -602,6 +608,8 @@ def test_algorithm_settings_refuse_non_finite_and_out_of_range_values_naming_the
         ("max_minutes", -1.0, r"max_minutes must be a number in \[0, inf\)"),
         ("eval_at", (500, 0), r"eval_at \(each entry\) must be an int in \[1, inf\), got \(500, 0\)"),
         ("max_minutes", float("nan"), "max_minutes must be finite"),
+        ("muscle_strength_sd", 0.6, r"muscle_strength_sd must be a number in \[0, 0.5\]"),
+        ("muscle_strength_sd", float("nan"), "muscle_strength_sd must be finite"),
     ],
 )
 def test_training_settings_refuse_non_finite_and_negative_values_naming_them(setting, value, message):
@@ -670,6 +678,7 @@ def test_deleting_resume_on_the_command_line_takes_no_run_settings(tmp_path):
     assert cli.with_run_settings([f"+resume={tmp_path}"]) == [  # with saved_config's defaults of older runs
         "network_precision='default'",
         "eval_action_noise=0.0",
+        "muscle_strength_sd=0.0",
         "num_envs=8",
         "env.physics_precision='default'",
         "env.physics='mujoco'",

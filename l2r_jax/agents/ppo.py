@@ -51,7 +51,17 @@ from l2r_jax.compat import install_jax_shims_for_brax
 from l2r_jax.envs.wrappers import SURVIVAL_SHAPING_RANGES, SurvivalShapingSettings, survival_shaped
 
 _STATS = ("episode_metrics", "episode_done")
-LOSSES = ("policy_loss", "v_loss", "entropy_loss", "total_loss", "kl_mean")  # brax's, as train/<name> metrics
+# brax's loss metrics, logged as train/<name>: the losses, the KL of each update's policy from the
+# one that collected its data, the mean and the smallest std of the policy's (pre-tanh) Gaussian
+LOSSES = (
+    "policy_loss",
+    "v_loss",
+    "entropy_loss",
+    "total_loss",
+    "kl_mean",
+    "policy_dist_mean_std",
+    "policy_dist_min_std",
+)
 
 
 @dataclasses.dataclass(frozen=True)

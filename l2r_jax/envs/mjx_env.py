@@ -35,9 +35,11 @@ from l2r_jax.envs.obstacles import num_obstacles, sample_course
 from l2r_jax.envs.task import (
     CONTROL_DT,
     MATMUL_PRECISIONS,
+    MUSCLE_STRENGTH_BOUNDS,
     OBS_SIZE,
     OBSTACLE_RADIUS_2017,
     EnvConfig,
+    check_muscle_strength_sd,
     collision_radii,
     episode_end,
     fill_slots,
@@ -57,17 +59,35 @@ class Course:
     obstacles: jax.Array  # (n, 3) x, y_centre, observed radius (m), sorted by x
     active: jax.Array  # (n,) bool; inactive slots are parked at (0, -0.1)
     strength: jax.Array  # (2,) left, right multipliers of max isometric force
+    # (18,) this episode's multipliers of every muscle's max isometric force, drawn by an env with
+    # muscle_strength_sd > 0 (a training lever); None: the graded env's (no leaf: states and
+    # checkpoints keep their structure)
+    muscle: jax.Array | None = None
 
 
 class RunEnv(Env):
-    """``RunEnv(config=None, auto_reset=True, **settings)``: ``config`` (an ``EnvConfig``, default
-    the graded round 1) with ``settings`` (its fields, e.g. ``difficulty=2``) replaced. The
-    observation is always raw41 and each step one control step: ``wrappers.make_env`` applies
-    ``config.obs`` and ``config.frame_skip``."""
+    """``RunEnv(config=None, auto_reset=True, muscle_strength_sd=0.0, **settings)``: ``config`` (an
+    ``EnvConfig``, default the graded round 1) with ``settings`` (its fields, e.g. ``difficulty=2``)
+    replaced. The observation is always raw41 and each step one control step: ``wrappers.make_env``
+    applies ``config.obs`` and ``config.frame_skip``.
 
-    def __init__(self, config: EnvConfig | None = None, *, auto_reset: bool = True, **settings):
+    ``muscle_strength_sd`` (a training lever, not part of the graded env, so not an ``EnvConfig``
+    field): each episode multiplies every muscle's max isometric force by its own
+    ``clip(1 + sd * N(0, 1), 0.5, 1.5)`` (on top of difficulty 2's psoas strengths), unobserved;
+    ``opensim`` physics only."""
+
+    def __init__(
+        self,
+        config: EnvConfig | None = None,
+        *,
+        auto_reset: bool = True,
+        muscle_strength_sd: float = 0.0,
+        **settings,
+    ):
         config = dataclasses.replace(EnvConfig.of(config), **settings)
+        check_muscle_strength_sd(muscle_strength_sd, config.physics)
         self.config, self.auto_reset = config, auto_reset
+        self.muscle_strength_sd = float(muscle_strength_sd)
         self.n_slots = num_obstacles(config.difficulty, config.max_obstacles)
         m = mdl.build(
             self.n_slots,
@@ -118,7 +138,11 @@ class RunEnv(Env):
             drawn_strength = jnp.ones(2)
         if strength is not None:
             drawn_strength = jnp.asarray(strength, dtype=jnp.float32).reshape(2)
-        return Course(drawn.astype(jnp.float32), active, drawn_strength.astype(jnp.float32))
+        muscle = None
+        if self.muscle_strength_sd > 0 and key is not None:
+            noise = jax.random.normal(jax.random.fold_in(key, 1), (len(MUSCLE_NAMES),))
+            muscle = jnp.clip(1.0 + self.muscle_strength_sd * noise, *MUSCLE_STRENGTH_BOUNDS)
+        return Course(drawn.astype(jnp.float32), active, drawn_strength.astype(jnp.float32), muscle)
 
     def reset(self, rng: jax.Array, obstacles=None, strength=None) -> State:
         """Default pose at rest, activations 0.05, a new course (see ``make_course``)."""
@@ -161,10 +185,13 @@ class RunEnv(Env):
         return data.replace(mocap_pos=mocap_pos)
 
     def _strength_scale(self, course: Course) -> jax.Array:
-        """(18,) multipliers of max isometric force: the course's strengths at difficulty 2."""
+        """(18,) multipliers of max isometric force: the course's strengths at difficulty 2, times
+        its per-muscle draw where the env randomizes them (``muscle_strength_sd``)."""
         if self.config.difficulty < 2:
-            return jnp.ones(len(MUSCLE_NAMES))
-        return strength_scale(jnp, len(MUSCLE_NAMES), course.strength, self.config.quirks_2017)
+            scale = jnp.ones(len(MUSCLE_NAMES))
+        else:
+            scale = strength_scale(jnp, len(MUSCLE_NAMES), course.strength, self.config.quirks_2017)
+        return scale if course.muscle is None else scale * course.muscle
 
     def _obstacle_radius(self, course: Course) -> jax.Array:
         """(n_slots,) the radius each slot collides with: 0.1 m under the 2017 quirk, else the observed one."""

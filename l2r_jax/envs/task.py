@@ -188,6 +188,22 @@ def strength_scale(xp, nu: int, strength, quirks_2017: bool):
     return xp.where(muscle == RIGHT_PSOAS, strength[1], xp.where(muscle == left, strength[0], 1.0))
 
 
+# The training lever of per-muscle strengths (RunEnv's muscle_strength_sd): multipliers of max
+# isometric force clip(1 + sd * N(0, 1), *MUSCLE_STRENGTH_BOUNDS), the psoas rule's floor of 0.5 and
+# its mirror image above 1
+MUSCLE_STRENGTH_BOUNDS = (0.5, 1.5)
+MUSCLE_STRENGTH_SD_MAX = 0.5
+
+
+def check_muscle_strength_sd(sd, physics: str, name: str = "muscle_strength_sd"):
+    """Raise ValueError unless ``sd`` is a float in [0, MUSCLE_STRENGTH_SD_MAX], and 0 unless
+    ``physics`` is "opensim" (the mujoco physics' muscles are MuJoCo's; not randomized)."""
+    if isinstance(sd, bool) or not isinstance(sd, (int, float)) or not 0 <= sd <= MUSCLE_STRENGTH_SD_MAX:
+        raise ValueError(f"{name} must be a number in [0, {MUSCLE_STRENGTH_SD_MAX}], got {sd!r}")
+    if sd and physics != "opensim":
+        raise ValueError(f"{name}={sd} needs env.physics=opensim (got {physics!r})")
+
+
 PARKED_OBSTACLE = (0.0, -0.1, 0.0)  # (x, y, r) of an unused slot, as in the original
 UNUSED_RADIUS = 1e-6  # m: an unused slot's collision radius when radii reach the physics
 # The 2017 env's obstacle bodies (osim-rl run.py): mass 1e-4 kg, a contact sphere of radius 0.1 m

@@ -135,12 +135,14 @@ def survival_shaped(env: Env, alive_bonus: float = 0.0, fall_penalty: float = 0.
     return SurvivalShaping(env, alive_bonus, fall_penalty) if alive_bonus or fall_penalty else env
 
 
-def make_env(config: EnvConfig | None = None, *, auto_reset: bool = True, **settings) -> Env:
-    """The env an agent sees: ``RunEnv(config, auto_reset, **settings)`` with the ``config.obs``
-    layout, repeating each action ``config.frame_skip`` control steps; velocities of
-    transformed57 span one control step."""
+def make_env(
+    config: EnvConfig | None = None, *, auto_reset: bool = True, muscle_strength_sd: float = 0.0, **settings
+) -> Env:
+    """The env an agent sees: ``RunEnv(config, auto_reset, muscle_strength_sd, **settings)`` with
+    the ``config.obs`` layout, repeating each action ``config.frame_skip`` control steps;
+    velocities of transformed57 span one control step."""
     config = dataclasses.replace(EnvConfig.of(config), **settings)
-    env = RunEnv(config, auto_reset=auto_reset)
+    env = RunEnv(config, auto_reset=auto_reset, muscle_strength_sd=muscle_strength_sd)
     if config.obs == "transformed57":
         env = TransformedObservation(env)
     return FrameSkip(env, config.frame_skip) if config.frame_skip > 1 else env

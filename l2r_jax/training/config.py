@@ -12,7 +12,13 @@ import jax
 
 from l2r_jax.agents import ddpg, naf, ppo
 from l2r_jax.checks import check_finite_floats, check_ranges
-from l2r_jax.envs.task import ENV_CONFIG_BEFORE, EnvConfig, check_matmul_precision
+from l2r_jax.envs.task import (
+    ENV_CONFIG_BEFORE,
+    MUSCLE_STRENGTH_SD_MAX,
+    EnvConfig,
+    check_matmul_precision,
+    check_muscle_strength_sd,
+)
 from l2r_jax.training.evaluate import EPISODE_STEPS
 
 TRAIN_OBS = "transformed57"  # training's observation layout, unless env.obs says otherwise
@@ -60,6 +66,9 @@ class TrainConfig:
     # sd of N(0, sd^2) noise on the evaluation's excitations (l2r_jax.training.evaluate.make_episodes): at
     # difficulty 0 the episodes of a deterministic policy are copies, with noise they are samples
     eval_action_noise: float = 0.0
+    # training envs only (evaluations and exported policies run the graded env): sd of the per-episode,
+    # per-muscle multipliers of max isometric force (RunEnv's muscle_strength_sd); opensim physics
+    muscle_strength_sd: float = 0.0
     max_minutes: float | None = None  # also stop (checkpoint, export) after this much training wall time
     num_devices: int = 0  # devices to train on, data-parallel (l2r_jax.agents.parallel); 0: every visible one
     distributed: DistributedSettings = dataclasses.field(default_factory=DistributedSettings)
@@ -81,6 +90,7 @@ class TrainConfig:
         "eval_seed": "[0, 4294967295]",
         "eval_episode_steps": "[1, 100000]",  # control steps (10 ms): up to 1000 s
         "eval_action_noise": "[0, 1]",  # excitations are in [0, 1]
+        "muscle_strength_sd": f"[0, {MUSCLE_STRENGTH_SD_MAX}]",
         "max_minutes": "[0, inf)",  # or None: no limit
         "num_devices": "[0, inf)",  # 0: every visible one
     }
@@ -89,6 +99,7 @@ class TrainConfig:
         check_matmul_precision("network_precision", self.network_precision)
         check_finite_floats(self)
         check_ranges(self, self.RANGES)
+        check_muscle_strength_sd(self.muscle_strength_sd, self.env.physics)
         if not self.eval_episode_steps:
             raise ValueError("eval_episode_steps must hold at least one episode length (control steps)")
         if self.distributed.num_processes > 1:
@@ -163,7 +174,13 @@ def saved_config(run_dir: str | Path) -> dict[str, Any]:
         raise RunDirError(f"{path} is not valid JSON ({e}); the file is damaged or truncated") from None
     if not isinstance(recorded, dict):
         raise RunDirError(f"{path} holds no settings object")
-    saved = {"devices": 1, "network_precision": "default", "eval_action_noise": 0.0, **recorded}
+    saved = {
+        "devices": 1,
+        "network_precision": "default",
+        "eval_action_noise": 0.0,
+        "muscle_strength_sd": 0.0,
+        **recorded,
+    }
     saved["env"] = {**ENV_CONFIG_BEFORE, **saved.get("env", {})}
     EnvConfig.from_saved({"obs": TRAIN_OBS, **saved["env"]})  # ValueError on an unknown or bad setting
     if "ou_sigma" in saved.get("algo", {}):

@@ -65,7 +65,10 @@ class TrainingInterrupted(RuntimeError):
 
 
 def _env(cfg: TrainConfig, auto_reset: bool):
-    return make_env(cfg.env, auto_reset=auto_reset)
+    """The training env (``auto_reset``, with ``cfg.muscle_strength_sd``) or the evaluation's (the graded env)."""
+    return make_env(
+        cfg.env, auto_reset=auto_reset, muscle_strength_sd=cfg.muscle_strength_sd if auto_reset else 0.0
+    )
 
 
 def export_policy(path: Path, cfg: TrainConfig, network: dict, info: dict):

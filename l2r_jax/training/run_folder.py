@@ -72,6 +72,7 @@ def _prepare_run_dir(cfg: TrainConfig, name: str) -> Path:
             "devices",
             "network_precision",
             "eval_action_noise",
+            "muscle_strength_sd",
         )
         differences = _differences({k: saved.get(k) for k in keys}, {k: mine.get(k) for k in keys})
         if differences:
