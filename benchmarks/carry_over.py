@@ -49,10 +49,21 @@ def episode_arrays(results: list[dict]) -> tuple[np.ndarray, np.ndarray]:
     return np.array([r["distance_m"] for r in results]), np.array([r["steps"] for r in results])
 
 
-def mjx_episodes(policy, episodes: int, noise: float, steps: int, seed: int, difficulty: int | None = 0):
+def mjx_episodes(
+    policy,
+    episodes: int,
+    noise: float,
+    steps: int,
+    seed: int,
+    difficulty: int | None = 0,
+    muscle_strength_sd: float = 0.0,
+):
     """(distance m, control steps survived) per episode, MJX (float32; float64 under
-    ``JAX_ENABLE_X64=1``), one batch of ``episodes`` at ``difficulty`` (None: the policy's)."""
-    env, frame_skip = policy_env(policy, difficulty=difficulty, max_episode_steps=steps)
+    ``JAX_ENABLE_X64=1``), one batch of ``episodes`` at ``difficulty`` (None: the policy's), the
+    muscles' strengths randomized per episode with ``muscle_strength_sd`` (``RunEnv``'s)."""
+    env, frame_skip = policy_env(
+        policy, difficulty=difficulty, max_episode_steps=steps, muscle_strength_sd=muscle_strength_sd
+    )
     run_all = make_episodes(env, host_act(policy), episodes, seed, frame_skip, (steps,), action_noise=noise)
     return tuple(np.asarray(x) for x in jax.device_get(run_all(None)[steps]))
 

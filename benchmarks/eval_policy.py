@@ -35,11 +35,12 @@ def host_act(policy):
     return act
 
 
-def policy_env(policy, physics_precision: str = "float32", **settings):
+def policy_env(policy, physics_precision: str = "float32", muscle_strength_sd: float = 0.0, **settings):
     """(MJX env without auto-reset, frame skip) of ``policy``'s env (``run.env_config``; ``settings``
-    such as ``difficulty`` or ``max_episode_steps`` override its file's)."""
+    such as ``difficulty`` or ``max_episode_steps`` override its file's), its muscles' strengths
+    randomized per episode with ``muscle_strength_sd`` (``RunEnv``'s)."""
     config = env_config(policy, physics_precision=physics_precision, **settings)
-    return make_env(config, auto_reset=False), config.frame_skip
+    return make_env(config, auto_reset=False, muscle_strength_sd=muscle_strength_sd), config.frame_skip
 
 
 def main():

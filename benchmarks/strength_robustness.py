@@ -18,22 +18,9 @@ import json
 from pathlib import Path
 
 import jax
-import numpy as np
-from carry_over import episode_stats
-from eval_policy import host_act
+from carry_over import episode_stats, mjx_episodes
 
-from l2r_jax.envs.wrappers import make_env
 from l2r_jax.policy import load_policy
-from l2r_jax.run import env_config
-from l2r_jax.training.evaluate import make_episodes
-
-
-def strength_episodes(policy, sd: float, episodes: int, steps: int, seed: int):
-    """(distance m, control steps survived) per episode, MJX, strengths randomized with ``sd``."""
-    config = env_config(policy, physics_precision="float32", max_episode_steps=steps)
-    env = make_env(config, auto_reset=False, muscle_strength_sd=sd)
-    run_all = make_episodes(env, host_act(policy), episodes, seed, config.frame_skip, (steps,))
-    return tuple(np.asarray(x) for x in jax.device_get(run_all(None)[steps]))
 
 
 def main():
@@ -52,7 +39,9 @@ def main():
     for path in args.policies:
         policy = load_policy(path)
         for sd in args.sd:
-            distance, survived = strength_episodes(policy, sd, args.episodes, args.steps, args.seed)
+            distance, survived = mjx_episodes(
+                policy, args.episodes, 0.0, args.steps, args.seed, difficulty=None, muscle_strength_sd=sd
+            )
             r = {"policy": str(path), "sd": sd, **episode_stats(args.steps, distance, survived)}
             rows.append(r)
             print(
