@@ -16,8 +16,9 @@ after a reset:
 
 Memory: XLA's own accounting of the compiled control step (``memory_analysis``: arguments,
 outputs, temporaries) divided by num_envs; with ``--largest`` on a GPU, num_envs doubles from
-``--num-envs`` until a control step no longer fits on the card, and the largest that ran is
-reported. Prints markdown tables; ``--json`` also writes them.
+``--largest-from`` (2 x ``--num-envs`` by default) until a control step no longer fits on the card,
+and the largest that ran is reported, with each size's control steps/s. Prints markdown tables;
+``--json`` also writes them.
 """
 
 from __future__ import annotations
@@ -125,19 +126,29 @@ def memory_per_env(step, state, action) -> dict:
     }
 
 
-def largest_num_envs(env: l2r_jax.RunEnv, step, start: int) -> dict:
-    """Double num_envs from ``start`` until a batched control step fails for lack of device memory;
-    the largest that ran and the device's memory limit."""
+def largest_num_envs(env: l2r_jax.RunEnv, step, start: int, repeats: int) -> dict:
+    """Double num_envs from ``start`` until a batched control step (``step``, from fresh resets:
+    the same shapes as later states) fails for lack of device memory; each size that ran is printed
+    as it runs, with its control steps/s (the best of ``repeats`` calls). The largest that ran, the
+    first that failed, the rates and the device's memory limit."""
     limit = (jax.devices()[0].memory_stats() or {}).get("bytes_limit")
-    n, largest = start, None
+    n, largest, rates = start, None, {}
+    reset = jax.jit(jax.vmap(env.reset))
     while True:
         try:
-            state, action = batch(env, step, n)
-            jax.block_until_ready(step(state, action))
+            state = reset(jax.random.split(jax.random.PRNGKey(0), n))
+            action = jax.random.uniform(jax.random.PRNGKey(1), (n, env.action_size))
+            rates[n] = n / timed(step, state, action, repeats=repeats)
         except Exception as e:  # XLA reports running out of memory as RESOURCE_EXHAUSTED
             if "RESOURCE_EXHAUSTED" not in str(e) and "out of memory" not in str(e).lower():
                 raise
-            return {"largest_num_envs": largest, "failed_at": n, "device_bytes_limit": limit}
+            return {
+                "largest_num_envs": largest,
+                "failed_at": n,
+                "control_steps_per_s": rates,
+                "device_bytes_limit": limit,
+            }
+        print(f"{n:,} envs ran: {rates[n]:,.0f} control steps/s", flush=True)
         largest, n = n, 2 * n
         del state, action
 
@@ -151,10 +162,13 @@ def main():
     p.add_argument(
         "--largest", action="store_true", help="also find the largest num_envs that fits (GPU; doubling)"
     )
+    p.add_argument(
+        "--largest-from", type=int, help="where --largest's doubling starts (default: 2 x --num-envs)"
+    )
     p.add_argument("--json", help="write the tables here")
     args = p.parse_args()
-    if args.num_envs < 1 or args.repeats < 1:
-        p.error("--num-envs and --repeats must be >= 1")
+    if args.num_envs < 1 or args.repeats < 1 or (args.largest_from is not None and args.largest_from < 1):
+        p.error("--num-envs, --repeats and --largest-from must be >= 1")
     name, header = device_header()
     print(f"{header}; difficulty {args.difficulty}, max_obstacles {args.max_obstacles}", flush=True)
     env = l2r_jax.RunEnv(difficulty=args.difficulty, max_obstacles=args.max_obstacles)
@@ -186,7 +200,7 @@ def main():
             print("--largest: only on a GPU (a CPU host's memory is not the card's); skipped")
         else:
             del state, action
-            out["largest"] = largest_num_envs(env, step, args.num_envs)
+            out["largest"] = largest_num_envs(env, step, args.largest_from or 2 * args.num_envs, args.repeats)
             print(f"largest num_envs that ran: {out['largest']}", flush=True)
     if args.json:
         with open(args.json, "w") as f:

@@ -59,9 +59,16 @@ def raw_env():
 def driver_config(run_dir, **overrides):
     """train.py's path on transformed57 with frame skip 2: the warm-up (8 env steps), then 3
     brax epochs (eval every 120, checkpoints every 80 env steps) of 2 updates; episodes of 20
-    control steps = 10 env steps; the alive bonus."""
+    control steps = 10 env steps; the alive bonus; the adaptive-KL learning rate with a target KL
+    every SGD step exceeds (so the rate falls by 1.5 per step)."""
     return config.TrainConfig(
-        algo=dataclasses.replace(TINY, normalizer_warmup=2, alive_bonus=BONUS),
+        algo=dataclasses.replace(
+            TINY,
+            normalizer_warmup=2,
+            alive_bonus=BONUS,
+            learning_rate_schedule="adaptive_kl",
+            desired_kl=1e-12,
+        ),
         env=EnvConfig(obs="transformed57", frame_skip=2, max_episode_steps=EPISODE),
         num_envs=NUM_ENVS,
         total_steps=200,
@@ -145,6 +152,13 @@ def test_train_py_path_logs_evaluates_and_checkpoints_like_ddpg(runs):
     assert {"config.json", "policy.npz", "policy_best.npz", "learning_curve.png", "tb"} <= {
         p.name for p in run_dir.iterdir()
     }
+
+
+def test_the_adaptive_kl_schedule_lowers_the_rate_where_the_kl_exceeds_its_target(runs):
+    """With a target no update's KL stays under, every epoch's mean rate is below the one before
+    and below the starting learning_rate (with "none" the column holds learning_rate)."""
+    rates = [r["train/learning_rate"] for r in runs[1]]
+    assert TINY.learning_rate > rates[0] > rates[1] > rates[2] > 0
 
 
 def test_resume_warm_starts_from_the_last_checkpoint_and_continues_the_log(runs):
@@ -244,6 +258,8 @@ def test_export_without_normalization_writes_the_identity(tmp_path):
         ("num_minibatches", 0),
         ("num_updates_per_batch", 0),
         ("normalizer_warmup", -1),
+        ("learning_rate_schedule", "cosine"),
+        ("desired_kl", 0.0),
         ("alive_bonus", -0.01),
         ("fall_penalty", -1.0),
     ],

@@ -6,6 +6,7 @@ import pytest
 from stages import (
     batch,
     batched_step,
+    largest_num_envs,
     memory_per_env,
     stage_rows,
 )  # benchmarks/stages.py (on pytest's pythonpath)
@@ -74,3 +75,25 @@ def test_stages_are_the_opensim_physics_only(states):
     env = l2r_jax.RunEnv(physics="mujoco")
     with pytest.raises(ValueError, match="this env's physics is 'mujoco', not 'opensim'"):
         env.opensim_stages(env.mjx_model, action[0], jax.tree.map(lambda x: x[0], state.info["course"]))
+
+
+def test_the_largest_num_envs_is_the_last_doubling_before_the_device_runs_out(env, step):
+    """A stand-in device that runs out of memory from 16 envs on: 4 and 8 ran (each timed), 16
+    failed; other errors are not taken for running out."""
+
+    def small_device(state, action):
+        if action.shape[0] >= 16:
+            raise RuntimeError("RESOURCE_EXHAUSTED: Out of memory while trying to allocate 1.0GiB")
+        return step(state, action)
+
+    found = largest_num_envs(env, small_device, 4, repeats=1)
+    assert (found["largest_num_envs"], found["failed_at"]) == (8, 16)
+    assert sorted(found["control_steps_per_s"]) == [4, 8] and all(
+        r > 0 for r in found["control_steps_per_s"].values()
+    )
+
+    def broken(state, action):
+        raise RuntimeError("INVALID_ARGUMENT: shapes do not match")
+
+    with pytest.raises(RuntimeError, match="INVALID_ARGUMENT"):
+        largest_num_envs(env, broken, 4, repeats=1)

@@ -738,6 +738,19 @@ def test_ddpg_runs_from_before_the_survival_and_noise_spread_settings_resume_as_
     assert run_folder._prepare_run_dir(resumed, "ddpg") == tmp_path
 
 
+def test_ppo_runs_from_before_the_learning_rate_schedule_resume_as_they_ran(tmp_path):
+    saved = config.jsonable(
+        config.TrainConfig(**{**TINY, "num_envs": 4096}, algo=ppo.PRESETS["ppo"], run_dir=str(tmp_path))
+    )
+    for name in config.PPO_ADDED:
+        del saved["algo"][name]
+    (tmp_path / "config.json").write_text(json.dumps(saved))
+    (tmp_path / "checkpoints" / "40").mkdir(parents=True)
+    resumed = cli.compose([f"resume={tmp_path}"])
+    assert resumed.algo == ppo.PRESETS["ppo"] and resumed.algo.learning_rate_schedule == "none"
+    assert run_folder._prepare_run_dir(resumed, "ppo") == tmp_path
+
+
 @pytest.mark.parametrize("precision, jax_setting", [("float32", "float32"), ("default", None)])
 def test_the_networks_are_traced_at_network_precision(tmp_path, monkeypatch, precision, jax_setting):
     seen = []

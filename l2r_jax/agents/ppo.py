@@ -52,7 +52,8 @@ from l2r_jax.envs.wrappers import SURVIVAL_SHAPING_RANGES, SurvivalShapingSettin
 
 _STATS = ("episode_metrics", "episode_done")
 # brax's loss metrics, logged as train/<name>: the losses, the KL of each update's policy from the
-# one that collected its data, the mean and the smallest std of the policy's (pre-tanh) Gaussian
+# one that collected its data, the mean and the smallest std of the policy's (pre-tanh) Gaussian,
+# Adam's learning rate (learning_rate_schedule's)
 LOSSES = (
     "policy_loss",
     "v_loss",
@@ -61,7 +62,13 @@ LOSSES = (
     "kl_mean",
     "policy_dist_mean_std",
     "policy_dist_min_std",
+    "learning_rate",
 )
+
+LEARNING_RATE_SCHEDULES = (
+    "none",
+    "adaptive_kl",
+)  # PPOConfig.learning_rate_schedule: brax's NONE, ADAPTIVE_KL
 
 
 @dataclasses.dataclass(frozen=True)
@@ -81,7 +88,13 @@ class PPOConfig(SurvivalShapingSettings):
     activation: str = "tanh"  # of both networks: swish (brax's default), relu or tanh
     gamma: float = 0.99  # brax discounting, per (frame-skipped) env step
     gae_lambda: float = 0.95
-    learning_rate: float = 3e-4  # Adam
+    learning_rate: float = 3e-4  # Adam (the starting rate under learning_rate_schedule="adaptive_kl")
+    # brax's learning_rate_schedule: "none" (learning_rate throughout) or "adaptive_kl": before each
+    # SGD step the rate is divided by 1.5 where the minibatch's mean KL from the policy that collected
+    # it exceeds 2 * desired_kl and multiplied by 1.5 where it is below desired_kl / 2, within
+    # [1e-5, 1e-2]; the observation normalizer then updates after an update's SGD, not before it
+    learning_rate_schedule: str = "none"
+    desired_kl: float = 0.01  # nats per action; "adaptive_kl" only
     entropy_cost: float = 0.0
     clipping_epsilon: float = 0.2
     unroll_length: int = 16  # steps per sequence
@@ -104,6 +117,7 @@ class PPOConfig(SurvivalShapingSettings):
         "gamma": "(0, 1]",
         "gae_lambda": "[0, 1]",
         "learning_rate": "(0, 1]",
+        "desired_kl": "(0, 100]",
         "entropy_cost": "[0, 10]",
         "clipping_epsilon": "(0, 10]",
         "unroll_length": "[1, inf)",
@@ -124,6 +138,11 @@ class PPOConfig(SurvivalShapingSettings):
         if self.activation not in ACTIVATIONS:  # those a policy file can run; brax's default is swish
             raise ValueError(f"algo.activation must be one of {sorted(ACTIVATIONS)}, got {self.activation!r}")
         check_ranges(self, self.RANGES, "algo.")
+        if self.learning_rate_schedule not in LEARNING_RATE_SCHEDULES:
+            raise ValueError(
+                f"algo.learning_rate_schedule must be one of {LEARNING_RATE_SCHEDULES}, "
+                f"got {self.learning_rate_schedule!r}"
+            )
         if self.normalizer_warmup and not self.normalize_obs:
             raise ValueError(
                 f"algo.normalizer_warmup must be 0 without algo.normalize_obs, got {self.normalizer_warmup}"
@@ -464,6 +483,8 @@ def train_ppo(
         episode_length=math.ceil(max_steps / frame_skip),
         action_repeat=1,
         learning_rate=cfg.learning_rate,
+        learning_rate_schedule=cfg.learning_rate_schedule.upper(),
+        desired_kl=cfg.desired_kl,
         entropy_cost=cfg.entropy_cost,
         discounting=cfg.gamma,
         unroll_length=cfg.unroll_length,

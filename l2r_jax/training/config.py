@@ -153,6 +153,8 @@ def jsonable(x):
 
 # DDPG and NAF settings added after runs were made, at the values those runs trained with.
 OFFPOLICY_ADDED = {"alive_bonus": 0.0, "fall_penalty": 0.0, "ou_sigma_spread": False}
+# PPO settings added after runs were made, likewise.
+PPO_ADDED = {"learning_rate_schedule": "none", "desired_kl": 0.01}
 
 
 class RunDirError(ValueError):
@@ -163,7 +165,8 @@ def saved_config(run_dir: str | Path) -> dict[str, Any]:
     """``run_dir/config.json``, with the values that runs from before a setting trained with:
     one device, JAX's default matmul precision for the networks, noise-free evaluations, the env
     settings of ``EnvConfig.from_saved`` (MuJoCo's own physics at JAX's precision, ...), and for
-    DDPG and NAF (an ``algo`` with ``ou_sigma``) ``OFFPOLICY_ADDED``. RunDirError naming the file
+    DDPG and NAF (an ``algo`` with ``ou_sigma``) ``OFFPOLICY_ADDED``, for PPO (one with
+    ``clipping_epsilon``) ``PPO_ADDED``. RunDirError naming the file
     when it is missing or not a JSON object."""
     path = Path(run_dir) / "config.json"
     try:
@@ -185,4 +188,6 @@ def saved_config(run_dir: str | Path) -> dict[str, Any]:
     EnvConfig.from_saved({"obs": TRAIN_OBS, **saved["env"]})  # ValueError on an unknown or bad setting
     if "ou_sigma" in saved.get("algo", {}):
         saved["algo"] = {**OFFPOLICY_ADDED, **saved["algo"]}
+    if "clipping_epsilon" in saved.get("algo", {}):
+        saved["algo"] = {**PPO_ADDED, **saved["algo"]}
     return saved
