@@ -215,6 +215,16 @@ def test_exported_policy_acts_as_brax_deterministic_policy_mapped_to_0_1(runs):
     np.testing.assert_allclose(ppo.make_act(TINY, 57)(params, obs), expected, atol=1e-5)
 
 
+@pytest.mark.parametrize("min_std", [0.001, 0.1])
+def test_the_policy_s_std_is_at_least_policy_min_std(min_std):
+    """Before its tanh: softplus of the network's std outputs plus the floor (brax's default 0.001)."""
+    nets = ppo.network_factory(dataclasses.replace(TINY, policy_min_std=min_std))(57, 18)
+    logits = jnp.concatenate([jnp.zeros(18), jnp.linspace(-60.0, 3.0, 18)])  # the std outputs, down to -60
+    scale = nets.parametric_action_distribution.create_dist(logits).scale
+    np.testing.assert_allclose(scale, jax.nn.softplus(logits[18:]) + min_std, rtol=1e-6)
+    assert float(scale.min()) == pytest.approx(min_std)
+
+
 def test_export_without_normalization_writes_the_identity(tmp_path):
     cfg = dataclasses.replace(TINY, normalize_obs=False, activation="swish")
     nets = ppo.network_factory(cfg)(41, 18)
@@ -260,6 +270,7 @@ def test_export_without_normalization_writes_the_identity(tmp_path):
         ("normalizer_warmup", -1),
         ("learning_rate_schedule", "cosine"),
         ("desired_kl", 0.0),
+        ("policy_min_std", 0.0),
         ("alive_bonus", -0.01),
         ("fall_penalty", -1.0),
     ],

@@ -35,7 +35,6 @@ Training-only additions to brax's PPO, both off in ``ppo_report``: ``normalizer_
 from __future__ import annotations
 
 import dataclasses
-import functools
 import math
 from collections.abc import Callable
 from typing import Any, ClassVar
@@ -95,6 +94,8 @@ class PPOConfig(SurvivalShapingSettings):
     # [1e-5, 1e-2]; the observation normalizer then updates after an update's SGD, not before it
     learning_rate_schedule: str = "none"
     desired_kl: float = 0.01  # nats per action; "adaptive_kl" only
+    # floor of the policy's std before its tanh (brax's NormalTanhDistribution min_std; softplus + this)
+    policy_min_std: float = 0.001
     entropy_cost: float = 0.0
     clipping_epsilon: float = 0.2
     unroll_length: int = 16  # steps per sequence
@@ -118,6 +119,7 @@ class PPOConfig(SurvivalShapingSettings):
         "gae_lambda": "[0, 1]",
         "learning_rate": "(0, 1]",
         "desired_kl": "(0, 100]",
+        "policy_min_std": "(0, 10]",
         "entropy_cost": "[0, 10]",
         "clipping_epsilon": "(0, 10]",
         "unroll_length": "[1, inf)",
@@ -270,15 +272,27 @@ def wrap_for_brax(
 
 
 def network_factory(cfg: PPOConfig) -> Callable:
-    """Brax's ``make_ppo_networks`` with ``cfg``'s sizes and activation (tanh-normal policy)."""
+    """Brax's ``make_ppo_networks`` with ``cfg``'s sizes and activation, and a tanh-normal policy
+    whose std (before the tanh) is at least ``cfg.policy_min_std``."""
+    from brax.training import distribution
     from brax.training.agents.ppo import networks as ppo_networks
 
-    return functools.partial(
-        ppo_networks.make_ppo_networks,
-        policy_hidden_layer_sizes=tuple(cfg.policy_hidden),
-        value_hidden_layer_sizes=tuple(cfg.value_hidden),
-        activation=ACTIVATIONS[cfg.activation],
-    )
+    def make(observation_size, action_size: int, **kwargs):
+        nets = ppo_networks.make_ppo_networks(
+            observation_size,
+            action_size,
+            policy_hidden_layer_sizes=tuple(cfg.policy_hidden),
+            value_hidden_layer_sizes=tuple(cfg.value_hidden),
+            activation=ACTIVATIONS[cfg.activation],
+            **kwargs,
+        )
+        return nets.replace(
+            parametric_action_distribution=distribution.NormalTanhDistribution(
+                event_size=action_size, min_std=cfg.policy_min_std
+            )
+        )
+
+    return make
 
 
 def init_params(cfg: PPOConfig, obs_size: int, action_size: int = 18, key: jax.Array | None = None) -> tuple:

@@ -154,7 +154,7 @@ def jsonable(x):
 # DDPG and NAF settings added after runs were made, at the values those runs trained with.
 OFFPOLICY_ADDED = {"alive_bonus": 0.0, "fall_penalty": 0.0, "ou_sigma_spread": False}
 # PPO settings added after runs were made, likewise.
-PPO_ADDED = {"learning_rate_schedule": "none", "desired_kl": 0.01}
+PPO_ADDED = {"learning_rate_schedule": "none", "desired_kl": 0.01, "policy_min_std": 0.001}
 
 
 class RunDirError(ValueError):
