@@ -64,10 +64,8 @@ LOSSES = (
     "learning_rate",
 )
 
-LEARNING_RATE_SCHEDULES = (
-    "none",
-    "adaptive_kl",
-)  # PPOConfig.learning_rate_schedule: brax's NONE, ADAPTIVE_KL
+# PPOConfig.learning_rate_schedule's values: brax's NONE and ADAPTIVE_KL
+LEARNING_RATE_SCHEDULES = ("none", "adaptive_kl")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -93,7 +91,7 @@ class PPOConfig(SurvivalShapingSettings):
     # it exceeds 2 * desired_kl and multiplied by 1.5 where it is below desired_kl / 2, within
     # [1e-5, 1e-2]; the observation normalizer then updates after an update's SGD, not before it
     learning_rate_schedule: str = "none"
-    desired_kl: float = 0.01  # nats per action; "adaptive_kl" only
+    desired_kl: float = 0.01  # nats per transition (the 18 actions' Gaussians summed); "adaptive_kl" only
     # floor of the policy's std before its tanh (brax's NormalTanhDistribution min_std; softplus + this)
     policy_min_std: float = 0.001
     entropy_cost: float = 0.0
@@ -417,9 +415,9 @@ def train_ppo(
     ``env_steps`` and in the steps passed to ``progress_fn``, and the updates fill the rest of
     ``total_steps`` (``cfg.planned_steps``).
     ``restore_params`` (params as returned) starts from those networks and normalizer
-    (its count included). Brax restores nothing else: Adam's moments start afresh, envs are
-    reset, the keys come from ``seed`` again and the step count starts at 0; a continued run
-    is a warm start, not an exact resume (pass another seed).
+    (its count included). Brax restores nothing else: Adam's moments (and an adaptive rate)
+    start afresh, envs are reset, the keys come from ``seed`` again and the step count starts
+    at 0; a continued run is a warm start, not an exact resume (pass another seed).
     ``max_devices``: at most this many local devices (brax pmaps over them).
     """
     from brax.training.agents.ppo import train as brax_ppo
