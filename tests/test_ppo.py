@@ -59,16 +59,9 @@ def raw_env():
 def driver_config(run_dir, **overrides):
     """train.py's path on transformed57 with frame skip 2: the warm-up (8 env steps), then 3
     brax epochs (eval every 120, checkpoints every 80 env steps) of 2 updates; episodes of 20
-    control steps = 10 env steps; the alive bonus; the adaptive-KL learning rate with a target KL
-    every SGD step exceeds (so the rate falls by 1.5 per step)."""
+    control steps = 10 env steps; the alive bonus."""
     return config.TrainConfig(
-        algo=dataclasses.replace(
-            TINY,
-            normalizer_warmup=2,
-            alive_bonus=BONUS,
-            learning_rate_schedule="adaptive_kl",
-            desired_kl=1e-12,
-        ),
+        algo=dataclasses.replace(TINY, normalizer_warmup=2, alive_bonus=BONUS),
         env=EnvConfig(obs="transformed57", frame_skip=2, max_episode_steps=EPISODE),
         num_envs=NUM_ENVS,
         total_steps=200,
@@ -154,11 +147,25 @@ def test_train_py_path_logs_evaluates_and_checkpoints_like_ddpg(runs):
     }
 
 
-def test_the_adaptive_kl_schedule_lowers_the_rate_where_the_kl_exceeds_its_target(runs):
+def test_the_learning_rate_is_logged_and_fixed_by_default(runs):
+    assert all(r["train/learning_rate"] == pytest.approx(TINY.learning_rate) for r in runs[1])
+
+
+def test_the_adaptive_kl_schedule_lowers_the_rate_where_the_kl_exceeds_its_target(raw_env, compile_cache):
     """With a target no update's KL stays under, every epoch's mean rate is below the one before
-    and below the starting learning_rate (with "none" the column holds learning_rate)."""
-    rates = [r["train/learning_rate"] for r in runs[1]]
-    assert TINY.learning_rate > rates[0] > rates[1] > rates[2] > 0
+    and below the starting learning_rate (3 epochs of 2 updates of 2 SGD steps)."""
+    cfg = dataclasses.replace(TINY, learning_rate_schedule="adaptive_kl", desired_kl=1e-12)
+    rates = []
+    ppo.train_ppo(
+        raw_env,
+        None,
+        cfg,
+        num_envs=NUM_ENVS,
+        total_steps=3 * 2 * cfg.steps_per_update,
+        num_epochs=3,
+        progress_fn=lambda step, metrics, params: rates.append(metrics["train/learning_rate"]),
+    )
+    assert len(rates) == 3 and cfg.learning_rate > rates[0] > rates[1] > rates[2] > 0
 
 
 def test_resume_warm_starts_from_the_last_checkpoint_and_continues_the_log(runs):
